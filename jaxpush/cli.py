@@ -1,0 +1,101 @@
+"""The ``jaxpush`` command line.
+
+Each subcommand is a thin parser that imports its implementation lazily (so
+``jaxpush --help`` is fast and does not import jax) and calls it with the parsed
+arguments. User errors (bad config, missing files) exit with status 2 and one line
+naming the field, never a traceback.
+"""
+
+import argparse
+import importlib
+import sys
+from collections.abc import Callable, Sequence
+
+from jaxpush.config import ConfigError
+
+__all__ = ["main"]
+
+# name -> (help, "module:function" taking argparse.Namespace, parser builder)
+_COMMANDS: dict[str, tuple[str, str, Callable[[argparse.ArgumentParser], None]]] = {}
+
+
+def _command(name: str, help: str, target: str):
+    def register(build: Callable[[argparse.ArgumentParser], None]):
+        _COMMANDS[name] = (help, target, build)
+        return build
+
+    return register
+
+
+def _overrides(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value, e.g. --set fit.lr=3e-3 (repeatable)",
+    )
+
+
+@_command("run", "run an experiment config end to end", "experiments.runner:cli_run")
+def _run(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="experiment TOML file, e.g. configs/icra.toml")
+    p.add_argument("--out", default=None, help="output directory (default runs/<name>)")
+    p.add_argument("--seeds", type=int, default=None, help="override experiment.seeds")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    _overrides(p)
+
+
+@_command("collect", "simulate a manual-like training data set", "experiments.runner:cli_collect")
+def _collect(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None, help="TOML with [plant], [camera], [collect]")
+    p.add_argument("--out", required=True, help="output .npz or .csv file")
+    p.add_argument("--seed", type=int, default=0)
+    _overrides(p)
+
+
+@_command("fit", "fit a motion model to a data set", "experiments.fit_model:cli_fit")
+def _fit(p: argparse.ArgumentParser) -> None:
+    p.add_argument("data", help="data set (.npz or .csv, schema in jaxpush.data)")
+    p.add_argument("--config", default=None, help="TOML with [model] and [fit] sections")
+    p.add_argument("--out", required=True, help="output directory")
+    p.add_argument("--no-progress", action="store_true")
+    _overrides(p)
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="jaxpush",
+        description="Learned models, adaptive QP control, simulation and planning for "
+        "magnetic micro-robots that push objects without contact.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (help, _, build) in _COMMANDS.items():
+        build(sub.add_parser(name, help=help, description=help))
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    module, func = _COMMANDS[args.command][1].split(":")
+    impl = getattr(importlib.import_module(module), func)
+    try:
+        return int(impl(args) or 0)
+    except ConfigError as e:
+        print(f"jaxpush {args.command}: config error: {e}", file=sys.stderr)
+        return 2
+    except (FileNotFoundError, ValueError) as e:
+        print(f"jaxpush {args.command}: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"jaxpush {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
