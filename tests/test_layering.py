@@ -16,6 +16,7 @@ LAYERS = {
     "jaxpush.trajectories": 1,
     "jaxpush.sim.hydro": 1,
     "jaxpush.data": 1,
+    "jaxpush.bezier": 1,
     "jaxpush.model": 2,
     "jaxpush.qp": 2,
     "jaxpush.sim.plant": 2,
