@@ -1,0 +1,88 @@
+"""Online adaptation of the decoupled model's output weights (paper eq. online update).
+
+Notation: k ∈ {u, r}; Ŵ_k ∈ R^{2×p} (row i = local axis i: 0 normal, 1 tangential);
+φ(s) ∈ R^p the frozen RBF features; R = R(x_r) the global→local rotation; Δx_k the task
+error (µm); e_k = ẋ_k − ĝ_k u the prediction error (µm/s) measured between frames.
+
+    Ŵ_{k,i} ← Ŵ_{k,i} + dt · λ_k [R(τ1 Δx_k + τ2 e_k)]_i [R u]_i φ(s),   λ_u = 1, λ_r = λ.
+
+Sign: with V = ½‖Δx‖² + ½ΣΔW², the Δx term cancels the model-error term of V̇ (the
+derivation of the paper's Lyapunov argument, ref. Slotine & Li), and the e term is a
+gradient step on ½‖e‖², so a model that under-predicts motion along [Ru]_i has that gain
+increased. tests/test_adapt.py checks the sign rather than assuming it.
+
+Centres and widths stay fixed online. Optional weight bounds (|Ŵ| ≤ w_bound, off by
+default) guard against drift under persistent Brownian excitation.
+"""
+
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from jaxpush import geometry
+from jaxpush._types import Array, Float, ScalarLike, Vec2
+
+__all__ = ["AdaptState", "apply", "init", "update"]
+
+
+class AdaptState(NamedTuple):
+    """The adapted weights Ŵ_u, Ŵ_r (2, p), in the model's physical units (µm/rad)."""
+
+    W_u: Float[Array, "2 p"]
+    W_r: Float[Array, "2 p"]
+
+
+def init(model) -> AdaptState:
+    """Start adaptation from a fitted :class:`jaxpush.model.DecoupledModel`."""
+    return AdaptState(W_u=model.W_u, W_r=model.W_r)
+
+
+def apply(model, state: AdaptState):
+    """The model with its output weights replaced by the adapted ones."""
+    return eqx.tree_at(lambda m: (m.W_u, m.W_r), model, (state.W_u, state.W_r))
+
+
+def update(
+    state: AdaptState,
+    model,
+    x_r: Vec2,
+    u: Vec2,
+    dx_u: Vec2,
+    dx_r: Vec2,
+    e_u: Vec2,
+    e_r: Vec2,
+    dt: ScalarLike,
+    tau1: ScalarLike,
+    tau2: ScalarLike,
+    lam: ScalarLike,
+    w_bound: ScalarLike = jnp.inf,
+) -> AdaptState:
+    """One explicit-Euler step of the update law (paper eq. online update).
+
+    Args:
+      state: current weights.
+      model: the decoupled model providing the frozen features φ and radii.
+      x_r: relative position at which the regressor is evaluated, µm.
+      u: command applied over the period, rad/s.
+      dx_u, dx_r: task errors Δx_u = x_u − x_u^des, Δx_r = x_r − x_r^des, µm.
+      e_u, e_r: prediction errors measured over the period, µm/s.
+      dt: period, s.
+      tau1, tau2: gains of the task and prediction errors.
+      lam: λ_r (λ_u = 1).
+      w_bound: elementwise bound on the weights (inf = unbounded).
+    """
+    R = geometry.rot(x_r)
+    s = geometry.normalized_distance(x_r, model.r_a, model.r_u)
+    phi = model.features(s)
+    Ru = R @ u
+
+    def step(W, dx, e, lam_k):
+        drive = R @ (tau1 * dx + tau2 * e)  # paper: Σ_j R_ij (τ1 Δx_kj + τ2 e_kj)
+        W = W + dt * lam_k * (drive * Ru)[:, None] * phi[None, :]
+        return jnp.clip(W, -w_bound, w_bound)
+
+    return AdaptState(
+        W_u=step(state.W_u, dx_u, e_u, 1.0),
+        W_r=step(state.W_r, dx_r, e_r, lam),
+    )

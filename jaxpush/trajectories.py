@@ -1,0 +1,311 @@
+"""Reference trajectories for the pushed object: the letters "ICRA", circles, Bézier curves.
+
+A path is a sequence of primitives (straight segments and circular arcs, in µm, world
+frame). It is sampled densely, then time-parameterized at a constant nominal object
+speed v (µm/s) and control period dt (s), giving a :class:`Trajectory` with position,
+velocity and curvature (rad/µm) at every control period. Sharp corners (the apex of
+"A", the joints of "R") are kept sharp: the curvature there is reported as the turn
+angle divided by the sample spacing, and the sample is flagged in ``corner``.
+
+Construction happens offline in NumPy (it fixes array shapes); the result is converted
+to a :class:`jaxpush._types.Reference` sequence for the compiled controller with
+:func:`references`.
+"""
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from typing import Literal, NamedTuple
+
+import jax.numpy as jnp
+import numpy as np
+
+from jaxpush._types import Reference
+from jaxpush.config import ConfigError
+
+__all__ = [
+    "Arc",
+    "Line",
+    "Trajectory",
+    "TrajectoryConfig",
+    "bezier_trajectory",
+    "circle",
+    "from_config",
+    "from_points",
+    "letter",
+    "references",
+    "sample_path",
+]
+
+LETTERS = ("I", "C", "R", "A")
+
+
+class Line(NamedTuple):
+    """Straight segment from p0 to p1 (µm)."""
+
+    p0: tuple[float, float]
+    p1: tuple[float, float]
+
+
+class Arc(NamedTuple):
+    """Circular arc about ``center`` (µm) of ``radius`` (µm) from angle a0 to a1 (rad);
+    a1 > a0 runs counter-clockwise."""
+
+    center: tuple[float, float]
+    radius: float
+    a0: float
+    a1: float
+
+
+class Trajectory(NamedTuple):
+    """A time-parameterized reference, one sample per control period.
+
+    Attributes:
+      t: time, s, shape (T,).
+      x: position, µm, (T, 2).
+      v: velocity, µm/s, (T, 2).
+      curvature: unsigned curvature, rad/µm, (T,).
+      corner: True at samples where the path has a sharp corner, (T,).
+      length_um: path length.
+    """
+
+    t: np.ndarray
+    x: np.ndarray
+    v: np.ndarray
+    curvature: np.ndarray
+    corner: np.ndarray
+    length_um: float
+
+    @property
+    def dt(self) -> float:
+        return float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
+
+
+def _dense(prims: Sequence[Line | Arc], ds: float) -> tuple[np.ndarray, np.ndarray]:
+    """Dense points and per-point curvature (rad/µm) of a sequence of primitives."""
+    pts, kap = [], []
+    for prim in prims:
+        if isinstance(prim, Line):
+            p0, p1 = np.asarray(prim.p0, float), np.asarray(prim.p1, float)
+            n = max(2, int(math.ceil(np.linalg.norm(p1 - p0) / ds)) + 1)
+            w = np.linspace(0.0, 1.0, n)[:, None]
+            seg = (1 - w) * p0 + w * p1
+            k = np.zeros(n)
+        elif isinstance(prim, Arc):
+            if prim.radius <= 0:
+                raise ConfigError(f"arc radius: expected > 0, got {prim.radius!r}")
+            n = max(2, int(math.ceil(abs(prim.a1 - prim.a0) * prim.radius / ds)) + 1)
+            a = np.linspace(prim.a0, prim.a1, n)
+            c = np.asarray(prim.center, float)
+            seg = c + prim.radius * np.stack([np.cos(a), np.sin(a)], axis=1)
+            k = np.full(n, 1.0 / prim.radius)
+        else:
+            raise TypeError(f"unknown path primitive {prim!r}")
+        if pts and np.linalg.norm(pts[-1][-1] - seg[0]) > 1e-6:
+            raise ConfigError(
+                f"path primitives are not continuous: {pts[-1][-1].tolist()} → {seg[0].tolist()}"
+            )
+        if pts:
+            seg, k = seg[1:], k[1:]
+        pts.append(seg)
+        kap.append(k)
+    return np.concatenate(pts), np.concatenate(kap)
+
+
+def from_points(
+    points: np.ndarray,
+    speed_um_s: float,
+    dt: float,
+    curvature: np.ndarray | None = None,
+    corner_angle_rad: float = 0.35,
+    hold_s: float = 0.0,
+) -> Trajectory:
+    """Time-parameterize a densely sampled path at constant speed.
+
+    Args:
+      points: (n, 2) dense path samples, µm (spacing well below speed·dt).
+      speed_um_s: nominal object speed along the path, µm/s.
+      dt: control period, s.
+      curvature: optional exact per-point curvature (rad/µm); estimated from the points
+        (Menger curvature) where omitted.
+      corner_angle_rad: a turn larger than this between consecutive dense samples is a
+        sharp corner.
+      hold_s: time to hold the final point after arrival (the reference then stands).
+    """
+    points = np.asarray(points, float)
+    if points.ndim != 2 or points.shape[1] != 2 or len(points) < 2:
+        raise ConfigError(f"points: expected shape (n>=2, 2), got {points.shape}")
+    if not np.all(np.isfinite(points)):
+        raise ConfigError("points: contain non-finite values")
+    if not speed_um_s > 0:
+        raise ConfigError(f"speed_um_s: expected > 0, got {speed_um_s!r}")
+    if not dt > 0:
+        raise ConfigError(f"dt: expected > 0, got {dt!r}")
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    keep = np.concatenate([[True], seg > 1e-9])
+    points = points[keep]
+    if curvature is not None:
+        curvature = np.asarray(curvature, float)[keep]
+    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    length = float(cum[-1])
+    if length <= 0:
+        raise ConfigError("points: path has zero length")
+    d = np.diff(points, axis=0)
+    heading = np.arctan2(d[:, 1], d[:, 0])
+    turn = np.abs(np.angle(np.exp(1j * np.diff(heading))))
+    corner_pt = np.concatenate([[False], turn > corner_angle_rad, [False]])
+    if curvature is None:
+        dd = np.maximum(0.5 * (seg[:-1] + seg[1:]), 1e-12)
+        curvature = np.concatenate([[0.0], turn / dd, [0.0]])
+
+    n_move = int(math.floor(length / (speed_um_s * dt))) + 1
+    n_hold = int(round(hold_s / dt))
+    t = np.arange(n_move + n_hold) * dt
+    arc = np.minimum(speed_um_s * t, length)
+    x = np.stack([np.interp(arc, cum, points[:, 0]), np.interp(arc, cum, points[:, 1])], axis=1)
+    idx = np.clip(np.searchsorted(cum, arc, side="right") - 1, 0, len(d) - 1)
+    tangent = d[idx] / seg[idx, None]
+    moving = (speed_um_s * t < length)[:, None]
+    v = np.where(moving, speed_um_s * tangent, 0.0)
+    # A corner is reported at the control sample nearest to it, with κ = turn/(v·dt).
+    kappa = np.interp(arc, cum, curvature)
+    corner = np.zeros(len(t), bool)
+    for j in np.nonzero(corner_pt)[0]:
+        i = int(np.argmin(np.abs(arc - cum[j])))
+        corner[i] = True
+        kappa[i] = max(kappa[i], turn[j - 1] / (speed_um_s * dt))
+    return Trajectory(t=t, x=x, v=v, curvature=kappa, corner=corner, length_um=length)
+
+
+def sample_path(prims: Sequence[Line | Arc], speed_um_s: float, dt: float, **kw) -> Trajectory:
+    if not speed_um_s > 0:
+        raise ConfigError(f"speed_um_s: expected > 0, got {speed_um_s!r}")
+    if not dt > 0:
+        raise ConfigError(f"dt: expected > 0, got {dt!r}")
+    pts, kap = _dense(prims, ds=min(0.05, 0.1 * speed_um_s * dt))
+    return from_points(pts, speed_um_s, dt, curvature=kap, **kw)
+
+
+def letter_path(name: str, height_um: float = 80.0, origin=(0.0, 0.0)) -> list[Line | Arc]:
+    """Single-stroke primitives of a capital letter, written from its start point.
+
+    "I": a vertical stroke, bottom to top. "C": a 270° arc opening to the right, written
+    counter-clockwise from the upper tip. "R": stem up, bowl (a half circle) down to mid
+    height, back to the stem, diagonal leg; sharp corners at the joints. "A": an inverted
+    V with a sharp apex. Width is 0.6 × height.
+    """
+    h = float(height_um)
+    if not h > 0:
+        raise ConfigError(f"height_um: expected > 0, got {height_um!r}")
+    w = 0.6 * h
+    ox, oy = origin
+    o = np.array([ox, oy])
+
+    def P(x, y):
+        return (float(ox + x), float(oy + y))
+
+    if name == "I":
+        return [Line(P(0, 0), P(0, h))]
+    if name == "C":
+        r = h / 2
+        a0, a1 = math.pi / 4, 7 * math.pi / 4
+        c = (float(o[0] + r), float(o[1] + r))
+        return [Arc(c, r, a0, a1)]
+    if name == "R":
+        rb = h / 4
+        stem_x = 0.0
+        bowl_x = w - rb
+        return [
+            Line(P(stem_x, 0), P(stem_x, h)),
+            Line(P(stem_x, h), P(bowl_x, h)),
+            Arc(P(bowl_x, h - rb), rb, math.pi / 2, -math.pi / 2),
+            Line(P(bowl_x, h / 2), P(stem_x, h / 2)),
+            Line(P(stem_x, h / 2), P(w, 0)),
+        ]
+    if name == "A":
+        return [Line(P(0, 0), P(w / 2, h)), Line(P(w / 2, h), P(w, 0))]
+    raise ConfigError(f"letter: expected one of {', '.join(LETTERS)}, got {name!r}")
+
+
+def letter(name: str, speed_um_s: float, dt: float, height_um: float = 80.0, origin=(0.0, 0.0),
+           hold_s: float = 0.0) -> Trajectory:
+    """The letter ``name`` of the paper's Fig. "ICRA" as a trajectory."""
+    return sample_path(letter_path(name, height_um, origin), speed_um_s, dt, hold_s=hold_s)
+
+
+def circle(radius_um: float, speed_um_s: float, dt: float, center=(0.0, 0.0), turns: float = 1.0,
+           start_angle: float = -math.pi / 2, ccw: bool = True, hold_s: float = 0.0) -> Trajectory:
+    """A circle of radius ``radius_um`` (Table II: 25, 50, 75 µm) run ``turns`` times."""
+    if not radius_um > 0:
+        raise ConfigError(f"radius_um: expected > 0, got {radius_um!r}")
+    if not turns > 0:
+        raise ConfigError(f"turns: expected > 0, got {turns!r}")
+    span = 2 * math.pi * turns * (1 if ccw else -1)
+    return sample_path(
+        [Arc(tuple(map(float, center)), float(radius_um), start_angle, start_angle + span)],
+        speed_um_s,
+        dt,
+        hold_s=hold_s,
+    )
+
+
+def bezier_trajectory(control_points: np.ndarray, speed_um_s: float, dt: float,
+                      n_dense: int = 2000, hold_s: float = 0.0) -> Trajectory:
+    """A single Bézier curve (paper eq. Bezier) through de Casteljau evaluation."""
+    cp = np.asarray(control_points, float)
+    if cp.ndim != 2 or cp.shape[1] != 2 or len(cp) < 2:
+        raise ConfigError(f"control_points: expected shape (q+1>=2, 2), got {cp.shape}")
+    s = np.linspace(0.0, 1.0, n_dense)
+    pts = np.repeat(cp[None], n_dense, axis=0)
+    for r in range(len(cp) - 1, 0, -1):  # de Casteljau, stable at any degree
+        pts = (1 - s)[:, None, None] * pts[:, :r] + s[:, None, None] * pts[:, 1 : r + 1]
+    return from_points(pts[:, 0], speed_um_s, dt, hold_s=hold_s)
+
+
+def references(traj: Trajectory, lookahead_steps: int = 1, dtype=jnp.float32) -> Reference:
+    """The controller's reference sequence: x_u^des is the trajectory point
+    ``lookahead_steps`` control periods ahead (paper §IV-B: "the next point"), held at the
+    end point. Leading axis T = len(traj.t)."""
+    if lookahead_steps < 0:
+        raise ConfigError(f"lookahead_steps: expected >= 0, got {lookahead_steps!r}")
+    n = len(traj.t)
+    idx = np.minimum(np.arange(n) + lookahead_steps, n - 1)
+    return Reference(x_des=jnp.asarray(traj.x[idx], dtype), v_des=jnp.asarray(traj.v[idx], dtype))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrajectoryConfig:
+    """[trajectory] section: which reference to track and how fast."""
+
+    kind: Literal["letter", "circle", "bezier"] = "letter"
+    letter: str = "C"
+    height_um: float = 80.0  # letter height
+    radius_um: float = 50.0  # circle radius
+    turns: float = 1.0  # circle turns
+    control_points_um: tuple[tuple[float, float], ...] = ((0.0, 0.0), (40.0, 60.0), (80.0, 0.0))
+    speed_um_s: float = 2.0  # nominal object speed along the path
+    lookahead_steps: int = 1  # x_des = trajectory point this many periods ahead
+    hold_s: float = 5.0  # reference stands at the end point this long
+
+    def __post_init__(self):
+        if self.kind == "letter" and self.letter not in LETTERS:
+            raise ConfigError(f"trajectory.letter: expected one of {LETTERS}, got {self.letter!r}")
+        for name in ("height_um", "radius_um", "turns", "speed_um_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"trajectory.{name}: expected > 0, got {getattr(self, name)!r}")
+        if self.lookahead_steps < 0:
+            raise ConfigError(f"trajectory.lookahead_steps: expected >= 0, got {self.lookahead_steps}")
+        if self.hold_s < 0:
+            raise ConfigError(f"trajectory.hold_s: expected >= 0, got {self.hold_s}")
+
+
+def from_config(cfg: TrajectoryConfig, dt: float, origin=(0.0, 0.0)) -> Trajectory:
+    """The trajectory a config describes, starting at ``origin`` (µm) for letters/circles' centre."""
+    if cfg.kind == "letter":
+        return letter(cfg.letter, cfg.speed_um_s, dt, cfg.height_um, origin, hold_s=cfg.hold_s)
+    if cfg.kind == "circle":
+        return circle(cfg.radius_um, cfg.speed_um_s, dt, center=origin, turns=cfg.turns,
+                      hold_s=cfg.hold_s)
+    cp = np.asarray(cfg.control_points_um) + np.asarray(origin)
+    return bezier_trajectory(cp, cfg.speed_um_s, dt, hold_s=cfg.hold_s)
