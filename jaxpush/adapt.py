@@ -11,6 +11,14 @@ derivation of the paper's Lyapunov argument, ref. Slotine & Li), and the e term 
 gradient step on ½‖e‖², so a model that under-predicts motion along [Ru]_i has that gain
 increased. tests/test_adapt.py checks the sign rather than assuming it.
 
+Normalization (our addition, on by default). Taken literally the law changes the
+predicted velocity by dt·τ·‖φ‖²‖Ru‖² per unit error per step; with 32 unnormalized
+multi-quadric features ‖φ‖² is O(10²–10³), so the paper's τ1 = τ2 = 0.1 (tuned on its own
+units) makes the weights run away within a few frames in our tests (tests/test_control.py:
+tracking error ~75 µm on an in-class plant). With ``normalize=True`` the step is divided by
+m² = 1 + ‖φ‖²‖Ru‖² (the normalized-gradient law of adaptive control, Ioannou & Sun §4.3),
+so τ keeps its meaning as a rate (1/s) independent of the feature count and units.
+
 Centres and widths stay fixed online. Optional weight bounds (|Ŵ| ≤ w_bound, off by
 default) guard against drift under persistent Brownian excitation.
 """
@@ -57,6 +65,7 @@ def update(
     tau2: ScalarLike,
     lam: ScalarLike,
     w_bound: ScalarLike = jnp.inf,
+    normalize: bool | Array = True,
 ) -> AdaptState:
     """One explicit-Euler step of the update law (paper eq. online update).
 
@@ -71,15 +80,18 @@ def update(
       tau1, tau2: gains of the task and prediction errors.
       lam: λ_r (λ_u = 1).
       w_bound: elementwise bound on the weights (inf = unbounded).
+      normalize: divide the step by 1 + ‖φ‖²‖Ru‖² (see module docstring).
     """
     R = geometry.rot(x_r)
     s = geometry.normalized_distance(x_r, model.r_a, model.r_u)
     phi = model.features(s)
     Ru = R @ u
+    m2 = 1.0 + jnp.sum(phi * phi) * jnp.sum(Ru * Ru)
+    scale = dt / jnp.where(normalize, m2, 1.0)
 
     def step(W, dx, e, lam_k):
         drive = R @ (tau1 * dx + tau2 * e)  # paper: Σ_j R_ij (τ1 Δx_kj + τ2 e_kj)
-        W = W + dt * lam_k * (drive * Ru)[:, None] * phi[None, :]
+        W = W + scale * lam_k * (drive * Ru)[:, None] * phi[None, :]
         return jnp.clip(W, -w_bound, w_bound)
 
     return AdaptState(

@@ -35,7 +35,7 @@ import jax.numpy as jnp
 from jaxpush import adapt, geometry
 from jaxpush._types import Array, Bool, Float, Int, Observation, Reference, Scalar, Vec2
 from jaxpush.config import ConfigError
-from jaxpush.qp import solve_disk_halfplane
+from jaxpush.qp import controller_qp, solve_disk_halfplane
 
 __all__ = [
     "AdaptiveQP",
@@ -64,6 +64,7 @@ class ControlConfig:
     tau2: float = 0.1  # update-law gain on the prediction error
     adapt: bool = True  # online update on/off
     w_bound: float = 1.0e6  # µm/rad, elementwise bound on adapted weights
+    adapt_normalized: bool = True  # divide the update by 1 + ‖φ‖²‖Ru‖² (jaxpush.adapt)
     x_r_avg_um: float = 0.0  # desired standoff ‖x_r^des‖; 0 = estimate from the training data
     p_gain: float = 0.5  # (rad/s)/µm, proportional baseline gain
     p_standoff_um: float = 0.0  # pushing-point distance of the P baseline; 0 = x_r_avg
@@ -214,6 +215,7 @@ class AdaptiveQP(eqx.Module):
       x_r_avg: desired standoff ‖x_r^des‖, µm.
       adapt: 1.0 to adapt online, 0.0 to freeze the weights.
       w_bound: elementwise bound on the adapted weights.
+      normalize: 1.0 for the normalized update law, 0.0 for the paper's literal one.
     """
 
     model: eqx.Module
@@ -227,6 +229,7 @@ class AdaptiveQP(eqx.Module):
     x_r_avg: Scalar
     adapt: Scalar
     w_bound: Scalar
+    normalize: Scalar
 
     def init(self) -> ControlState:
         st = _zero_state(self.model.W_u.shape[1], self.model.W_u.dtype)
@@ -241,7 +244,7 @@ class AdaptiveQP(eqx.Module):
         new = adapt.update(
             adapt.AdaptState(state.W_u, state.W_r), model, state.prev_x_r, state.prev_u,
             state.prev_dx_u, state.prev_dx_r, e_u, e_r, dts, self.tau1, self.tau2, self.lam,
-            self.w_bound,
+            self.w_bound, self.normalize > 0,
         )
         do_adapt = ok & (self.adapt > 0)
         W_u = jnp.where(do_adapt, new.W_u, state.W_u)
@@ -251,17 +254,14 @@ class AdaptiveQP(eqx.Module):
         dx_u, dx_r, vu_ide, vr_ide = ideal_velocities(
             obs.x_u, x_r, ref.x_des, self.x_r_avg, self.alpha
         )
-        g_u, g_r = model.g_u(x_r), model.g_r(x_r)
-        # paper eq. (optimal) in standard form ½uᵀHu + cᵀu
-        H = g_u.T @ g_u + self.lam * (g_r.T @ g_r)
-        H = 0.5 * (H + H.T)
-        c = -(g_u.T @ vu_ide + self.lam * (g_r.T @ vr_ide))
+        g_u, g_r = model.gains(x_r)
         s = geometry.normalized_distance(x_r, model.r_a, model.r_u)
-        n_r = g_r.T @ x_r  # x_rᵀ ĝ_r as a row vector
+        # paper eq. (optimal) in standard form ½uᵀHu + cᵀu, disk ∩ half-plane
+        H, c, a, b = controller_qp(g_u, g_r, vu_ide, vr_ide, self.lam, x_r, s, self.s_min,
+                                   self.s_max)
+        u, qinfo = solve_disk_halfplane(H, c, self.u_max, a, b)
         too_close = s <= self.s_min
         too_far = s >= self.s_max
-        a = jnp.where(too_close, -n_r, jnp.where(too_far, n_r, jnp.zeros_like(n_r)))
-        u, qinfo = solve_disk_halfplane(H, c, self.u_max, a, jnp.zeros((), H.dtype))
         u = jnp.where(obs.valid, u, 0.0)
         info = ControlInfo(
             s=s,
@@ -299,9 +299,11 @@ def _model_free_info(obs, x_r, s, u, dx_u) -> ControlInfo:
 class PController(eqx.Module):
     """Model-free proportional baseline (paper Fig. "traj").
 
-    The robot is driven towards the pushing point x_p = x_u + d·(x_u − x_des)/‖x_u − x_des‖
-    behind the object: u = sat(k_p (x_p − x_a), u_max); the rolling direction is the
-    direction to x_p. No distance constraint, so it can run into the object.
+    The robot is driven towards the pushing point x_p = x_des − d·(x_des − x_u)/‖x_des − x_u‖:
+    where it must sit, a standoff d behind the object, once the object is on its target.
+    u = sat(k_p (x_p − x_a), u_max) (the rolling direction is the direction to x_p), so the
+    robot rolls through the object's position whenever the object lies between it and x_p.
+    No distance constraint and no model: it can run into the object.
 
     Attributes:
       gain: k_p, (rad/s)/µm.  u_max: rad/s.  standoff: d, µm.  r_a, r_u: radii, µm.
@@ -320,7 +322,7 @@ class PController(eqx.Module):
         x_r = obs.x_u - obs.x_a
         dx_u = obs.x_u - ref.x_des
         behind = geometry.unit(dx_u, fallback=-geometry.unit(x_r))
-        x_p = obs.x_u + self.standoff * behind
+        x_p = ref.x_des + self.standoff * behind
         u = _sat(self.gain * (x_p - obs.x_a), self.u_max)
         u = jnp.where(obs.valid, u, 0.0)
         s = geometry.normalized_distance(x_r, self.r_a, self.r_u)
@@ -409,4 +411,5 @@ def make_controller(cfg: ControlConfig, model=None, x_r_avg_um: float | None = N
         x_r_avg=f(x_r_avg),
         adapt=f(1.0 if cfg.adapt else 0.0),
         w_bound=f(cfg.w_bound),
+        normalize=f(1.0 if cfg.adapt_normalized else 0.0),
     )

@@ -30,6 +30,7 @@ __all__ = [
     "TrajectoryConfig",
     "bezier_trajectory",
     "circle",
+    "distance_to_path",
     "from_config",
     "from_points",
     "letter",
@@ -263,10 +264,38 @@ def bezier_trajectory(control_points: np.ndarray, speed_um_s: float, dt: float,
     return from_points(pts[:, 0], speed_um_s, dt, hold_s=hold_s)
 
 
+def distance_to_path(path: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Distance (µm) from each point of ``x`` (T, 2) to the polyline ``path`` (m, 2).
+
+    This is the tracking error the paper's figures show (object path against the drawn
+    reference), insensitive to how far ahead along the path the controller aims.
+    """
+    path = np.asarray(path, float)
+    x = np.asarray(x, float)
+    a, b = path[:-1], path[1:]
+    ab = b - a
+    L2 = np.maximum(np.sum(ab * ab, axis=1), 1e-18)
+    out = np.empty(len(x))
+    for i0 in range(0, len(x), 512):  # chunks bound the (chunk × m) temporary
+        xi = x[i0 : i0 + 512, None, :]
+        w = np.clip(np.sum((xi - a) * ab, axis=2) / L2, 0.0, 1.0)
+        d = xi - (a + w[..., None] * ab)
+        out[i0 : i0 + 512] = np.sqrt(np.min(np.sum(d * d, axis=2), axis=1))
+    return out
+
+
 def references(traj: Trajectory, lookahead_steps: int = 1, dtype=jnp.float32) -> Reference:
     """The controller's reference sequence: x_u^des is the trajectory point
     ``lookahead_steps`` control periods ahead (paper §IV-B: "the next point"), held at the
-    end point. Leading axis T = len(traj.t)."""
+    end point. Leading axis T = len(traj.t).
+
+    Why a lookahead of a few µm rather than one period: the desired robot bearing
+    x_r^des (paper eq. desire) is the direction of x_u^des − x_u. With a point 0.1 µm ahead
+    that direction swings with every 0.1 µm of lateral error or localization noise, and the
+    robot's sideways correction drags the object further off (closed-loop divergence on an
+    in-class plant, tests/test_control.py). "The next point" of a trajectory sampled every
+    few µm is what the paper's rule assumes.
+    """
     if lookahead_steps < 0:
         raise ConfigError(f"lookahead_steps: expected >= 0, got {lookahead_steps!r}")
     n = len(traj.t)
@@ -285,7 +314,7 @@ class TrajectoryConfig:
     turns: float = 1.0  # circle turns
     control_points_um: tuple[tuple[float, float], ...] = ((0.0, 0.0), (40.0, 60.0), (80.0, 0.0))
     speed_um_s: float = 2.0  # nominal object speed along the path
-    lookahead_steps: int = 1  # x_des = trajectory point this many periods ahead
+    lookahead_um: float = 5.0  # x_des = the trajectory point this far ahead along the path
     hold_s: float = 5.0  # reference stands at the end point this long
 
     def __post_init__(self):
@@ -294,8 +323,12 @@ class TrajectoryConfig:
         for name in ("height_um", "radius_um", "turns", "speed_um_s"):
             if not getattr(self, name) > 0:
                 raise ConfigError(f"trajectory.{name}: expected > 0, got {getattr(self, name)!r}")
-        if self.lookahead_steps < 0:
-            raise ConfigError(f"trajectory.lookahead_steps: expected >= 0, got {self.lookahead_steps}")
+        if self.lookahead_um < 0:
+            raise ConfigError(f"trajectory.lookahead_um: expected >= 0, got {self.lookahead_um}")
+
+    def lookahead_steps(self, dt: float) -> int:
+        """Control periods of the lookahead distance at the nominal speed (≥ 1)."""
+        return max(1, round(self.lookahead_um / (self.speed_um_s * dt)))
         if self.hold_s < 0:
             raise ConfigError(f"trajectory.hold_s: expected >= 0, got {self.hold_s}")
 

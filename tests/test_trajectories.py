@@ -85,3 +85,9 @@ def test_from_config_kinds():
         cfg = T.TrajectoryConfig(kind=kind, hold_s=1.0)
         tr = T.from_config(cfg, dt=0.1, origin=(5.0, 5.0))
         assert np.allclose(tr.v[-5:], 0.0)
+
+
+def test_distance_to_path():
+    tr = T.circle(30.0, 1.0, 0.1)
+    pts = np.array([[0.0, 0.0], [40.0, 0.0], [0.0, -31.0], [21.2132, 21.2132]])
+    np.testing.assert_allclose(T.distance_to_path(tr.x, pts), [30.0, 10.0, 1.0, 0.0], atol=1e-3)
