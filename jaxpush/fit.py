@@ -1,0 +1,628 @@
+"""Offline fitting of the motion model: MSE of the prediction errors, Adam, many fits at once.
+
+Notation (paper §IV-A, eq. (prediction_error); §V-A for e^test):
+  e_k        = ẋ_k − ĝ_k(x_r) u, prediction error of row (x_r, ẋ_u, ẋ_r, u), µm/s
+  c_k        = mean ‖ẋ_k‖² over the training rows, µm²/s² (normalizer)
+  L          = ½ (mean ‖e_u‖² / c_u + mean ‖e_r‖² / c_r), the objective (dimensionless:
+               1 for the zero model, 0 for a perfect fit)
+  e_k^test   = ‖ẋ_k − ĝ_k u‖ / ‖ẋ_k‖, averaged over the test rows with ‖ẋ_k‖ above a
+               stated floor (a fraction; the paper prints it as a percentage)
+
+Conditioning: the objective is normalized by c_k, and every parameter array (W_u, W_r,
+centres μ, widths σ) takes Adam steps of size ``lr`` × (its initial RMS value), which is
+Adam on the parameters rescaled to unit size. The returned model is the plain model in
+physical units.
+
+Compiled program: one ``eqx.filter_jit`` around a chunk of ``cfg.chunk`` full-batch Adam
+steps (``lax.scan``), followed by the test-set evaluation and the early-stopping
+bookkeeping; the host loops over chunks and draws the progress bar in between. Steps
+past ``cfg.steps`` or after an early stop are masked, so every chunk has the same shape
+and the program is traced once. :func:`fit_many` runs the same chunk program under
+``jax.vmap`` for every group of same-shaped models (seeds, learning rates, ... any models
+with the same tree structure and shapes; the activation is structure, so each activation
+is its own group), or on CPU loops the members through the single-fit program, which is
+compiled once per group either way.
+"""
+
+import collections
+import dataclasses
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from typing import Literal, NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
+import numpy as np
+import optax
+
+from jaxpush._types import Array, Bool, Float, Int, Scalar
+from jaxpush.config import ConfigError
+from jaxpush.data import DataError, Dataset, validate
+from jaxpush.model import AbstractModel, load_model, save_model
+
+__all__ = [
+    "ETest",
+    "FitConfig",
+    "History",
+    "binned_gains",
+    "e_test",
+    "fit",
+    "fit_many",
+    "load_model",
+    "loss",
+    "loss_normalizers",
+    "mse",
+    "relative_errors",
+    "save_model",
+]
+
+
+@dataclasses.dataclass(frozen=True)
+class FitConfig:
+    """The [fit] TOML section."""
+
+    lr: float = 3e-2  # Adam step, relative to each parameter array's initial RMS, –
+    steps: int = 1500  # full-batch Adam steps
+    chunk: int = 250  # steps per compiled chunk (progress and early-stopping granularity)
+    seed: int = 0  # seed of the model initialization and of the split (used by cli_fit)
+    patience: int = 0  # chunks without test-loss improvement before stopping; 0 = off
+    min_delta: float = 0.0  # relative test-loss decrease that counts as improvement, –
+    test_fraction: float = 0.2  # share of rows held out for testing, –
+    split: Literal["auto", "track", "time"] = "auto"  # how rows are held out (data.split)
+    split_blocks: int = 10  # number of time blocks for split = "time"
+    speed_floor_um_s: float = 1.0  # rows with ‖ẋ_k‖ below this are left out of e_k^test, µm/s
+    contact_tol: float = 0.0  # accepted overlap: rows need s ≥ 1 − contact_tol, –
+    train_features: bool = True  # also train centres μ and widths σ (frozen online)
+    b1: float = 0.9  # Adam first-moment decay, –
+    b2: float = 0.999  # Adam second-moment decay, –
+
+    def __post_init__(self):
+        if not self.lr > 0:
+            raise ConfigError(f"fit.lr: expected > 0, got {self.lr}")
+        if self.steps < 1:
+            raise ConfigError(f"fit.steps: expected >= 1, got {self.steps}")
+        if self.chunk < 1:
+            raise ConfigError(f"fit.chunk: expected >= 1, got {self.chunk}")
+        if self.patience < 0:
+            raise ConfigError(f"fit.patience: expected >= 0, got {self.patience}")
+        if not 0.0 <= self.min_delta < 1.0:
+            raise ConfigError(f"fit.min_delta: expected 0 <= value < 1, got {self.min_delta}")
+        if not 0.0 < self.test_fraction < 1.0:
+            raise ConfigError(
+                f"fit.test_fraction: expected 0 < value < 1, got {self.test_fraction}"
+            )
+        if self.split_blocks < 2:
+            raise ConfigError(f"fit.split_blocks: expected >= 2, got {self.split_blocks}")
+        if not self.speed_floor_um_s >= 0:
+            raise ConfigError(
+                f"fit.speed_floor_um_s: expected >= 0 µm/s, got {self.speed_floor_um_s}"
+            )
+        if not 0.0 <= self.contact_tol < 1.0:
+            raise ConfigError(f"fit.contact_tol: expected 0 <= value < 1, got {self.contact_tol}")
+        for name in ("b1", "b2"):
+            v = getattr(self, name)
+            if not 0.0 <= v < 1.0:
+                raise ConfigError(f"fit.{name}: expected 0 <= value < 1, got {v}")
+
+
+class History(NamedTuple):
+    """Record of one fit (host arrays).
+
+    Attributes:
+      train_loss: (steps_run,) objective L on the training rows before each step.
+      eval_step: (k,) step count at the end of each chunk.
+      test_loss: (k,) objective L on the test rows at the end of each chunk (c_k of the
+        training rows), or None without test data.
+      best_step: step count of the returned parameters.
+      steps_run: Adam steps taken.
+      stopped_early: whether early stopping ended the fit.
+      seconds: wall time of the fit (for fit_many: of its group), s.
+    """
+
+    train_loss: np.ndarray
+    eval_step: np.ndarray
+    test_loss: np.ndarray | None
+    best_step: int
+    steps_run: int
+    stopped_early: bool
+    seconds: float
+
+    def to_dict(self) -> dict:
+        def clean(a):
+            return None if a is None else [None if not math.isfinite(x) else x for x in a.tolist()]
+
+        return {
+            "train_loss": clean(self.train_loss),
+            "eval_step": self.eval_step.tolist(),
+            "test_loss": clean(self.test_loss),
+            "best_step": self.best_step,
+            "steps_run": self.steps_run,
+            "stopped_early": self.stopped_early,
+            "seconds": self.seconds,
+        }
+
+
+# ---------------------------------------------------------------------------- objective
+
+
+class _Rows(NamedTuple):
+    x_r: Float[Array, "n 2"]
+    v_u: Float[Array, "n 2"]
+    v_r: Float[Array, "n 2"]
+    u: Float[Array, "n 2"]
+
+
+def _rows(ds: Dataset) -> _Rows:
+    return _Rows(ds.x_r, ds.v_u, ds.v_r, ds.u)
+
+
+def loss_normalizers(train: Dataset) -> Float[Array, "2"]:
+    """(c_u, c_r) = mean ‖ẋ_k‖² over the rows, µm²/s², floored away from zero."""
+    c = jnp.stack([jnp.mean(jnp.sum(train.v_u**2, -1)), jnp.mean(jnp.sum(train.v_r**2, -1))])
+    return jnp.maximum(c, jnp.finfo(c.dtype).tiny)
+
+
+def _sq_errors(model: AbstractModel, data) -> tuple[Float[Array, " n"], Float[Array, " n"]]:
+    pu, pr = jax.vmap(model)(data.x_r, data.u)
+    return jnp.sum((data.v_u - pu) ** 2, -1), jnp.sum((data.v_r - pr) ** 2, -1)
+
+
+def loss(model: AbstractModel, data: Dataset, c: Float[Array, "2"]) -> Scalar:
+    """Objective L = ½ (mean ‖e_u‖²/c_u + mean ‖e_r‖²/c_r), paper eq. (prediction_error)."""
+    eu, er = _sq_errors(model, data)
+    return 0.5 * (jnp.mean(eu) / c[0] + jnp.mean(er) / c[1])
+
+
+def mse(model: AbstractModel, data: Dataset) -> tuple[Scalar, Scalar]:
+    """(mean ‖e_u‖², mean ‖e_r‖²), µm²/s²."""
+    eu, er = _sq_errors(model, data)
+    return jnp.mean(eu), jnp.mean(er)
+
+
+def relative_errors(
+    model: AbstractModel, data: Dataset
+) -> tuple[Float[Array, " n"], Float[Array, " n"], Float[Array, " n"], Float[Array, " n"]]:
+    """Per row: (‖e_u‖/‖ẋ_u‖, ‖e_r‖/‖ẋ_r‖, ‖ẋ_u‖, ‖ẋ_r‖); the ratios are inf at zero speed."""
+    eu, er = _sq_errors(model, data)
+    su = jnp.sqrt(jnp.sum(data.v_u**2, -1))
+    sr = jnp.sqrt(jnp.sum(data.v_r**2, -1))
+    return jnp.sqrt(eu) / su, jnp.sqrt(er) / sr, su, sr
+
+
+class ETest(NamedTuple):
+    """Relative test errors (fractions) and the rows they average over."""
+
+    e_u: float
+    e_r: float
+    n_u: int  # rows with ‖ẋ_u‖ > floor
+    n_r: int  # rows with ‖ẋ_r‖ > floor
+    n: int  # rows in the data set
+    speed_floor_um_s: float
+
+    def to_dict(self) -> dict:
+        d = self._asdict()
+        for k in ("e_u", "e_r"):
+            d[k] = None if not math.isfinite(d[k]) else d[k]
+        return d
+
+
+def e_test(model: AbstractModel, data: Dataset, speed_floor_um_s: float = 1.0) -> ETest:
+    """e_k^test of paper §V-A averaged over rows whose ‖ẋ_k‖ exceeds the floor (µm/s).
+
+    NaN (with n_k = 0) when no row exceeds the floor.
+    """
+    ru, rr, su, sr = (np.asarray(a, np.float64) for a in relative_errors(model, data))
+    mu, mr = su > speed_floor_um_s, sr > speed_floor_um_s
+    return ETest(
+        e_u=float(ru[mu].mean()) if mu.any() else float("nan"),
+        e_r=float(rr[mr].mean()) if mr.any() else float("nan"),
+        n_u=int(mu.sum()),
+        n_r=int(mr.sum()),
+        n=len(data),
+        speed_floor_um_s=float(speed_floor_um_s),
+    )
+
+
+# ---------------------------------------------------------------------------- compiled chunk
+
+
+class _Static(NamedTuple):
+    """Hashable part of the fit: fixes the compiled program."""
+
+    chunk: int
+    steps: int
+    patience: int
+    min_delta: float
+    b1: float
+    b2: float
+
+
+class _State(NamedTuple):
+    params: AbstractModel  # trainable leaves (others None)
+    opt: optax.ScaleByAdamState
+    scales: AbstractModel  # per-leaf step scale, same structure as params
+    lr: Scalar
+    best: AbstractModel
+    best_loss: Scalar
+    best_step: Int[Array, ""]
+    bad: Int[Array, ""]
+    step: Int[Array, ""]
+    stopped: Bool[Array, ""]
+
+
+class _Problem(NamedTuple):
+    train: _Rows
+    test: _Rows | None
+    c: Float[Array, "2"]
+
+
+# Python-side trace counts of the chunk programs (a retrace shows up here).
+_TRACES: collections.Counter = collections.Counter()
+
+
+def _objective(params, frozen, data: _Rows, c) -> Scalar:
+    return loss(eqx.combine(params, frozen), data, c)
+
+
+def _run_chunk(state: _State, frozen, problem: _Problem, hp: _Static):
+    """``hp.chunk`` masked Adam steps, then the test evaluation (one fit)."""
+    adam = optax.scale_by_adam(b1=hp.b1, b2=hp.b2)
+
+    def step(st: _State, _):
+        value, grads = jax.value_and_grad(_objective)(st.params, frozen, problem.train, problem.c)
+        upd, opt = adam.update(grads, st.opt)
+        active = (st.step < hp.steps) & ~st.stopped
+        params = jtu.tree_map(
+            lambda p, u, s: jnp.where(active, p - st.lr * s * u, p), st.params, upd, st.scales
+        )
+        opt = jtu.tree_map(lambda new, old: jnp.where(active, new, old), opt, st.opt)
+        return st._replace(
+            params=params, opt=opt, step=st.step + active.astype(st.step.dtype)
+        ), value
+
+    state, losses = jax.lax.scan(step, state, None, length=hp.chunk)
+    if problem.test is None:
+        test_loss = jnp.full((), jnp.nan, losses.dtype)
+    else:
+        test_loss = _objective(state.params, frozen, problem.test, problem.c)
+        ran = state.step > state.best_step  # a stopped or finished fit does not re-score
+        improved = ran & (test_loss < state.best_loss * (1.0 - hp.min_delta))
+        keep = lambda new, old: jtu.tree_map(lambda a, b: jnp.where(improved, a, b), new, old)  # noqa: E731
+        bad = jnp.where(improved, 0, state.bad + ran.astype(state.bad.dtype))
+        stopped = state.stopped | ((hp.patience > 0) & (bad >= hp.patience))
+        state = state._replace(
+            best=keep(state.params, state.best),
+            best_loss=jnp.where(improved, test_loss, state.best_loss),
+            best_step=jnp.where(improved, state.step, state.best_step),
+            bad=bad,
+            stopped=stopped,
+        )
+    return state, losses, test_loss
+
+
+@eqx.filter_jit
+def _chunk_one(state, frozen, problem, hp):
+    _TRACES["one"] += 1
+    return _run_chunk(state, frozen, problem, hp)
+
+
+@eqx.filter_jit
+def _chunk_many(state, frozen, problem, hp):
+    _TRACES["many"] += 1
+    return jax.vmap(lambda st, fz: _run_chunk(st, fz, problem, hp))(state, frozen)
+
+
+# ---------------------------------------------------------------------------- drivers
+
+
+ProgressFn = Callable[[int, int, float, float], None]
+
+
+class _TextBar:
+    """A one-line progress bar on stderr (tqdm is not a dependency)."""
+
+    def __init__(self, label: str = "fit", width: int = 30):
+        self.label, self.width, self.t0 = label, width, time.perf_counter()
+
+    def __call__(self, done: int, total: int, train_loss: float, test_loss: float) -> None:
+        frac = done / max(total, 1)
+        bar = "#" * int(frac * self.width)
+        test = "" if not math.isfinite(test_loss) else f" test {test_loss:.3e}"
+        sys.stderr.write(
+            f"\r{self.label} [{bar:<{self.width}}] {done}/{total} "
+            f"loss {train_loss:.3e}{test}  {time.perf_counter() - self.t0:.1f}s"
+        )
+        if done >= total:
+            sys.stderr.write("\n")
+        sys.stderr.flush()
+
+
+def _progress_fn(progress: bool | ProgressFn | None, label: str) -> ProgressFn | None:
+    if progress is True:
+        return _TextBar(label)
+    if not progress:
+        return None
+    return progress
+
+
+def _check_data(model: AbstractModel, ds: Dataset, name: str, cfg: FitConfig) -> None:
+    try:
+        validate(ds, model.r_a, model.r_u, cfg.contact_tol)
+    except DataError as e:
+        raise DataError(f"{name}: {e}") from None
+
+
+def _filter_spec(model: AbstractModel, train_features: bool):
+    spec = jtu.tree_map(eqx.is_inexact_array, model)
+    if not train_features:
+        spec = eqx.tree_at(
+            lambda m: m.features, spec, replace_fn=lambda f: jtu.tree_map(lambda _: False, f)
+        )
+    return spec
+
+
+def _init_state(model: AbstractModel, cfg: FitConfig):
+    params, frozen = eqx.partition(model, _filter_spec(model, cfg.train_features))
+
+    def scale(p):
+        rms = jnp.sqrt(jnp.mean(p * p))
+        return jnp.where(rms > 0, rms, jnp.ones((), p.dtype))
+
+    scales = jtu.tree_map(scale, params)
+    dtype = jnp.asarray(model.W_u).dtype
+    ints = jnp.zeros((), jnp.int32)
+    state = _State(
+        params=params,
+        opt=optax.scale_by_adam(b1=cfg.b1, b2=cfg.b2).init(params),
+        scales=scales,
+        lr=jnp.asarray(cfg.lr, dtype),
+        best=params,
+        best_loss=jnp.asarray(jnp.inf, dtype),
+        best_step=ints,
+        bad=ints,
+        step=ints,
+        stopped=jnp.zeros((), bool),
+    )
+    return state, frozen
+
+
+def _static(cfg: FitConfig) -> _Static:
+    return _Static(cfg.chunk, cfg.steps, cfg.patience, cfg.min_delta, cfg.b1, cfg.b2)
+
+
+def _group_key(model: AbstractModel, cfg: FitConfig):
+    leaves, treedef = jtu.tree_flatten(model)
+    shapes = tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in leaves)
+    return (treedef, shapes, _static(cfg), cfg.train_features)
+
+
+def _stack(trees):
+    return jtu.tree_map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def _problem(train: Dataset, test: Dataset | None) -> _Problem:
+    return _Problem(_rows(train), None if test is None else _rows(test), loss_normalizers(train))
+
+
+def _drive(state, frozen, problem, hp: _Static, batched: bool, progress: ProgressFn | None):
+    """Host loop over chunks; returns the final state and per-chunk outputs (host arrays)."""
+    n_chunks = -(-hp.steps // hp.chunk)
+    losses, tests = [], []
+    chunk = _chunk_many if batched else _chunk_one
+    for _ in range(n_chunks):
+        state, lo, te = chunk(state, frozen, problem, hp)
+        lo, te = np.asarray(lo), np.asarray(te)
+        losses.append(lo)
+        tests.append(te)
+        done = int(np.max(np.asarray(state.step)))
+        if progress is not None:
+            progress(done, hp.steps, float(np.mean(lo[..., -1])), float(np.mean(te)))
+        if bool(np.all(np.asarray(state.stopped))):
+            if progress is not None and done < hp.steps:
+                progress(hp.steps, hp.steps, float(np.mean(lo[..., -1])), float(np.mean(te)))
+            break
+    return state, losses, tests
+
+
+def _finish(state: _State, frozen, losses, tests, has_test: bool, cfg: FitConfig, seconds):
+    """One fit's model and History from its (unbatched) final state."""
+    steps_run = int(state.step)
+    restore = has_test and cfg.patience > 0
+    params = state.best if restore else state.params
+    model = eqx.combine(params, frozen)
+    n_eval = len(tests)
+    eval_step = np.minimum(np.arange(1, n_eval + 1) * cfg.chunk, steps_run)
+    test_loss = np.asarray(tests, np.float64) if has_test else None
+    # a stopped fit keeps evaluating the same parameters; drop those repeats
+    keep = np.concatenate([[True], eval_step[1:] > eval_step[:-1]]) if n_eval else np.zeros(0, bool)
+    hist = History(
+        train_loss=np.concatenate(losses)[:steps_run].astype(np.float64),
+        eval_step=eval_step[keep],
+        test_loss=None if test_loss is None else test_loss[keep],
+        best_step=int(state.best_step) if restore else steps_run,
+        steps_run=steps_run,
+        stopped_early=bool(state.stopped),
+        seconds=seconds,
+    )
+    return model, hist
+
+
+def fit(
+    model: AbstractModel,
+    train: Dataset,
+    test: Dataset | None = None,
+    cfg: FitConfig = FitConfig(),
+    progress: bool | ProgressFn | None = False,
+) -> tuple[AbstractModel, History]:
+    """Fit ``model`` to ``train`` by full-batch Adam on the objective L.
+
+    Args:
+      model: an initialized model (e.g. model.build_model); its radii are used to check
+        the data (rows must have s ≥ 1 − cfg.contact_tol).
+      train: training rows.
+      test: held-out rows for the test-loss history and early stopping (optional).
+      cfg: FitConfig.
+      progress: True for a text bar on stderr, or a callable
+        ``(steps_done, steps_total, train_loss, test_loss)`` called after each chunk.
+
+    Returns:
+      (fitted model in physical units, History). With test data and ``cfg.patience > 0``
+      the returned parameters are those of the best test loss seen at a chunk end.
+    """
+    _check_data(model, train, "train", cfg)
+    if test is not None:
+        _check_data(model, test, "test", cfg)
+    t0 = time.perf_counter()
+    state, frozen = _init_state(model, cfg)
+    problem = _problem(train, test)
+    state, losses, tests = _drive(
+        state, frozen, problem, _static(cfg), False, _progress_fn(progress, "fit")
+    )
+    jax.block_until_ready(state)
+    return _finish(state, frozen, losses, tests, test is not None, cfg, time.perf_counter() - t0)
+
+
+def fit_many(
+    models: Sequence[AbstractModel],
+    train: Dataset,
+    test: Dataset | None = None,
+    cfg: FitConfig | Sequence[FitConfig] = FitConfig(),
+    progress: bool | ProgressFn | None = False,
+    batch: Literal["auto", "vmap", "loop"] = "auto",
+) -> tuple[list[AbstractModel], list[History]]:
+    """Fit several models to the same data; same-shaped ones share one compiled program.
+
+    Models are grouped by tree structure, array shapes and the structural part of their
+    FitConfig (steps, chunk, patience, min_delta, Adam decays, train_features); ``lr``
+    may differ inside a group. With ``batch="vmap"`` each group runs as one jitted
+    ``vmap`` of the chunk program of :func:`fit`; with ``batch="loop"`` the members of a
+    group run one after the other through the single-fit program, compiled once per
+    group. Either way the results equal one-at-a-time fits. ``"auto"`` picks "loop" on
+    the CPU backend, where a batched program is no faster (2 cores, no idle lanes; XLA's
+    batched dot products measured 2–3× slower than the loop at p = 64), and "vmap" on
+    accelerators.
+
+    Args:
+      models: initialized models.
+      train, test: as for :func:`fit` (shared by all models).
+      cfg: one FitConfig for all models or one per model.
+      progress: as for :func:`fit`.
+      batch: "auto", "vmap" or "loop".
+
+    Returns:
+      (fitted models, histories), in the order of ``models``. Each History's ``seconds``
+      is the wall time of its group ("vmap") or of its own fit ("loop").
+    """
+    models = list(models)
+    if not models:
+        raise ValueError("fit_many: no models given")
+    cfgs = [cfg] * len(models) if isinstance(cfg, FitConfig) else list(cfg)
+    if len(cfgs) != len(models):
+        raise ValueError(f"fit_many: got {len(cfgs)} configs for {len(models)} models")
+    if batch == "auto":
+        batch = "loop" if jax.default_backend() == "cpu" else "vmap"
+    if batch not in ("vmap", "loop"):
+        raise ValueError(f"fit_many: batch expected 'auto', 'vmap' or 'loop', got {batch!r}")
+    for m, c in zip(models, cfgs, strict=True):
+        _check_data(m, train, "train", c)
+        if test is not None:
+            _check_data(m, test, "test", c)
+    problem = _problem(train, test)
+    groups: dict = {}
+    for i, (m, c) in enumerate(zip(models, cfgs, strict=True)):
+        groups.setdefault(_group_key(m, c), []).append(i)
+    out_models: list = [None] * len(models)
+    out_hist: list = [None] * len(models)
+    bar = _progress_fn(progress, "fit_many")
+    for g, idx in enumerate(groups.values()):
+        if isinstance(bar, _TextBar):
+            bar.label = f"fit_many group {g + 1}/{len(groups)} ({len(idx)} models)"
+        if batch == "loop":
+            for i in idx:
+                t0 = time.perf_counter()
+                state, frozen = _init_state(models[i], cfgs[i])
+                state, losses, tests = _drive(state, frozen, problem, _static(cfgs[i]), False, bar)
+                jax.block_until_ready(state)
+                out_models[i], out_hist[i] = _finish(
+                    state,
+                    frozen,
+                    losses,
+                    tests,
+                    test is not None,
+                    cfgs[i],
+                    time.perf_counter() - t0,
+                )
+            continue
+        t0 = time.perf_counter()
+        inits = [_init_state(models[i], cfgs[i]) for i in idx]
+        state = _stack([s for s, _ in inits])
+        frozen = _stack([f for _, f in inits])
+        hp = _static(cfgs[idx[0]])
+        state, losses, tests = _drive(state, frozen, problem, hp, True, bar)
+        jax.block_until_ready(state)
+        seconds = time.perf_counter() - t0
+        for j, i in enumerate(idx):
+            one = lambda t, j=j: jtu.tree_map(lambda x: x[j], t)  # noqa: E731
+            out_models[i], out_hist[i] = _finish(
+                one(state),
+                one(frozen),
+                [lo[j] for lo in losses],
+                [te[j] for te in tests],
+                test is not None,
+                cfgs[i],
+                seconds,
+            )
+    return out_models, out_hist
+
+
+# ---------------------------------------------------------------------------- analysis
+
+
+def binned_gains(
+    ds: Dataset, r_a: float, r_u: float, bins: int | Sequence[float] = 12
+) -> dict[str, np.ndarray]:
+    """Data-only estimates of the local-frame gains per s bin (for plots against N_k(s)).
+
+    In each bin, the local components of ẋ_k are regressed on those of u with the
+    decoupled model's structure, (R ẋ_k)_j = N_k,jj (R u)_j, by least squares:
+    N_k,jj = Σ (R ẋ_k)_j (R u)_j / Σ (R u)_j². Bins with fewer than 3 rows give NaN.
+
+    Returns:
+      dict with ``s_mid`` (b,), ``count`` (b,), ``N_u`` (b, 2) and ``N_r`` (b, 2) in µm/rad
+      (columns: normal, tangential).
+    """
+    x_r = np.asarray(ds.x_r, np.float64)
+    dist = np.linalg.norm(x_r, axis=1)
+    s = dist / (r_a + r_u)
+    n = x_r / np.where(dist > 0, dist, 1.0)[:, None]
+    n[dist == 0] = (1.0, 0.0)
+    t = np.stack([-n[:, 1], n[:, 0]], 1)
+
+    def local(v):
+        v = np.asarray(v, np.float64)
+        return np.stack([np.sum(n * v, 1), np.sum(t * v, 1)], 1)
+
+    lu, lvu, lvr = local(ds.u), local(ds.v_u), local(ds.v_r)
+    edges = np.linspace(s.min(), s.max(), bins + 1) if isinstance(bins, int) else np.asarray(bins)
+    which = np.clip(np.digitize(s, edges) - 1, 0, len(edges) - 2)
+    nb = len(edges) - 1
+    out = {
+        "s_mid": 0.5 * (edges[1:] + edges[:-1]),
+        "count": np.zeros(nb, int),
+        "N_u": np.full((nb, 2), np.nan),
+        "N_r": np.full((nb, 2), np.nan),
+    }
+    for b in range(nb):
+        sel = which == b
+        out["count"][b] = int(sel.sum())
+        if sel.sum() < 3:
+            continue
+        den = np.sum(lu[sel] ** 2, 0)
+        ok = den > 0
+        out["N_u"][b, ok] = (np.sum(lvu[sel] * lu[sel], 0) / np.where(ok, den, 1.0))[ok]
+        out["N_r"][b, ok] = (np.sum(lvr[sel] * lu[sel], 0) / np.where(ok, den, 1.0))[ok]
+    return out
