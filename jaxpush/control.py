@@ -65,6 +65,7 @@ class ControlConfig:
     adapt: bool = True  # online update on/off
     w_bound: float = 1.0e6  # µm/rad, elementwise bound on adapted weights
     adapt_normalized: bool = True  # divide the update by 1 + ‖φ‖²‖Ru‖² (jaxpush.adapt)
+    adapt_antiwindup: bool = True  # drop the τ1 (task-error) term while ‖u‖ = u_max
     x_r_avg_um: float = 0.0  # desired standoff ‖x_r^des‖; 0 = estimate from the training data
     p_gain: float = 0.5  # (rad/s)/µm, proportional baseline gain
     p_standoff_um: float = 0.0  # pushing-point distance of the P baseline; 0 = x_r_avg
@@ -99,6 +100,7 @@ class ControlState(NamedTuple):
     prev_u: Vec2
     prev_dx_u: Vec2
     prev_dx_r: Vec2
+    prev_saturated: Bool[Array, ""]
     has_prev: Bool[Array, ""]
 
 
@@ -142,6 +144,7 @@ def _zero_state(p: int, dtype) -> ControlState:
         prev_u=z2,
         prev_dx_u=z2,
         prev_dx_r=z2,
+        prev_saturated=jnp.array(False),
         has_prev=jnp.array(False),
     )
 
@@ -182,7 +185,7 @@ def _measure(state: ControlState, obs: Observation, x_r: Vec2, model):
     return ok, dts, e_u, e_r
 
 
-def _next_state(state, obs, x_r, u, dx_u, dx_r, W_u, W_r) -> ControlState:
+def _next_state(state, obs, x_r, u, dx_u, dx_r, W_u, W_r, saturated=False) -> ControlState:
     keep = obs.valid
 
     def pick(new, old):
@@ -197,6 +200,7 @@ def _next_state(state, obs, x_r, u, dx_u, dx_r, W_u, W_r) -> ControlState:
         prev_u=pick(u, state.prev_u),
         prev_dx_u=pick(dx_u, state.prev_dx_u),
         prev_dx_r=pick(dx_r, state.prev_dx_r),
+        prev_saturated=pick(jnp.asarray(saturated), state.prev_saturated),
         # a lost frame breaks the velocity measurement chain
         has_prev=keep,
     )
@@ -216,6 +220,13 @@ class AdaptiveQP(eqx.Module):
       adapt: 1.0 to adapt online, 0.0 to freeze the weights.
       w_bound: elementwise bound on the adapted weights.
       normalize: 1.0 for the normalized update law, 0.0 for the paper's literal one.
+      antiwindup: 1.0 to drop the task-error (τ1) term of the update over periods whose
+        command was saturated (‖u‖ = u_max). The τ1 term integrates the tracking error;
+        while u is saturated the QP cannot act on the resulting change of ĝ, so the
+        weights wind up: on the full plant with the paper's τ1 = 0.1 the normal gain of
+        N_u is driven through zero and the object stops (experiments/icra.py,
+        ``--set control.adapt_antiwindup=false``). Conditional integration is the
+        standard anti-windup remedy.
     """
 
     model: eqx.Module
@@ -230,6 +241,7 @@ class AdaptiveQP(eqx.Module):
     adapt: Scalar
     w_bound: Scalar
     normalize: Scalar
+    antiwindup: Scalar
 
     def init(self) -> ControlState:
         st = _zero_state(self.model.W_u.shape[1], self.model.W_u.dtype)
@@ -241,9 +253,10 @@ class AdaptiveQP(eqx.Module):
         ok, dts, e_u, e_r = _measure(state, obs, x_r, model)
 
         # paper eq. (online update), with the regressor of the period just measured
+        tau1 = jnp.where((self.antiwindup > 0) & state.prev_saturated, 0.0, self.tau1)
         new = adapt.update(
             adapt.AdaptState(state.W_u, state.W_r), model, state.prev_x_r, state.prev_u,
-            state.prev_dx_u, state.prev_dx_r, e_u, e_r, dts, self.tau1, self.tau2, self.lam,
+            state.prev_dx_u, state.prev_dx_r, e_u, e_r, dts, tau1, self.tau2, self.lam,
             self.w_bound, self.normalize > 0,
         )
         do_adapt = ok & (self.adapt > 0)
@@ -276,7 +289,8 @@ class AdaptiveQP(eqx.Module):
             valid=jnp.asarray(obs.valid),
             adapted=do_adapt,
         )
-        return u, _next_state(state, obs, x_r, u, dx_u, dx_r, W_u, W_r), info
+        saturated = qinfo.active >= 2
+        return u, _next_state(state, obs, x_r, u, dx_u, dx_r, W_u, W_r, saturated), info
 
 
 def _model_free_info(obs, x_r, s, u, dx_u) -> ControlInfo:
@@ -412,4 +426,5 @@ def make_controller(cfg: ControlConfig, model=None, x_r_avg_um: float | None = N
         adapt=f(1.0 if cfg.adapt else 0.0),
         w_bound=f(cfg.w_bound),
         normalize=f(1.0 if cfg.adapt_normalized else 0.0),
+        antiwindup=f(1.0 if cfg.adapt_antiwindup else 0.0),
     )
