@@ -17,7 +17,7 @@ import numpy as np
 
 from experiments import pipeline as PL
 from experiments.common import Progress, fmt_pm, markdown_table, mean_std, write_text
-from jaxpush import data, plots, trajectories
+from jaxpush import plots, trajectories
 from jaxpush.config import ConfigError
 from jaxpush.control import ControlConfig
 from jaxpush.fit import FitConfig
@@ -69,33 +69,11 @@ class Config:
     icra: IcraSection = IcraSection()
 
 
-def learn(cfg, speed_um_s: float, speed_band: tuple[float, float], progress: bool):
-    """Collect, fit and estimate the standoff for every seed (shared by the tracking
-    experiments): x_r^avg is the mean ‖x_r‖ over rows whose object speed lies in
-    speed_band × speed_um_s. Returns (models, etests, x_r_avgs, datasets, reports)."""
-    seeds = cfg.experiment.seed_list
-    bar = Progress(3, "learn", progress)
-    got = PL.collect_datasets(cfg.plant, cfg.camera, cfg.collect, seeds, cfg.experiment.dtype)
-    datasets, reports = [d for d, _ in got], [r for _, r in got]
-    bar.update(note=f"{np.mean([len(d) for d in datasets]):.0f} rows/seed")
-    models, _, etests, _ = PL.fit_models(cfg.model, cfg.fit, datasets, seeds)
-    bar.update(note=f"e_u {np.mean([e.e_u for e in etests]):.2f}")
-    lo, hi = speed_band[0] * speed_um_s, speed_band[1] * speed_um_s
-    xr = []
-    for ds in datasets:
-        try:
-            xr.append(data.relative_distance_avg(ds, (lo, hi)))
-        except data.DataError as e:
-            raise data.DataError(f"x_r^avg: {e} (widen the speed band)") from e
-    bar.update()
-    return models, etests, xr, datasets, reports
-
-
 def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     seeds = cfg.experiment.seed_list
     n = len(seeds)
     ic = cfg.icra
-    models, etests, xr, datasets, reports = learn(cfg, ic.speed_um_s, ic.speed_band, progress)
+    models, etests, xr, datasets, reports = PL.learn(cfg, ic.speed_um_s, ic.speed_band, progress)
     ctrl = PL.make_controllers(cfg.control, models, xr)
     plant, params, camera = PL.plant_setup(cfg.plant, cfg.camera, cfg.experiment.dtype)
     dt = float(camera.period)
@@ -105,17 +83,7 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     for L in ic.letters:
         tr = trajectories.letter(L, ic.speed_um_s, dt, ic.height_um, hold_s=ic.hold_s)
         r = PL.track(ctrl, n, plant, params, camera, tr, la, xr, seeds, ic.record_every)
-        per_seed = {
-            "mean_error_um": r["err_path"].mean(axis=1),
-            "max_error_um": r["err_path"].max(axis=1),
-            "mean_time_error_um": r["err_time"].mean(axis=1),
-            "contact_rate": r["contact"].astype(float),
-            "min_s": r["s_min"],
-        }
-        entry = {}
-        for k, v in per_seed.items():
-            mu, sd = mean_std(v)
-            entry[k], entry[k + "_std"] = float(mu), float(sd)
+        entry = PL.summarize(PL.episode_metrics(r))
         out[L] = entry
         panels[f'"{L}"  mean {entry["mean_error_um"]:.2f} µm'] = (tr.x, r["x_u"][0], r["x_a"][0])
         bar.update(note=f"{L}: {entry['mean_error_um']:.2f} µm")

@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
+from experiments.common import Progress
 from jaxpush import control, data, fit, model, trajectories
 from jaxpush.config import ConfigError
 from jaxpush.sim import camera as cam
@@ -24,6 +25,9 @@ from jaxpush.sim import plant as pl
 from jaxpush.sim import rollout as ro
 
 __all__ = [
+    "learn",
+    "episode_metrics",
+    "summarize",
     "CollectOnly",
     "ExperimentSection",
     "collect_datasets",
@@ -121,6 +125,28 @@ def fit_models(model_cfg: model.ModelConfig, fit_cfg: fit.FitConfig, datasets, s
     return models, hists, etests, splits
 
 
+def learn(cfg, speed_um_s: float, speed_band: tuple[float, float], progress: bool):
+    """Collect, fit and estimate the standoff for every seed (shared by the tracking
+    experiments): x_r^avg is the mean ‖x_r‖ over rows whose object speed lies in
+    speed_band × speed_um_s. Returns (models, etests, x_r_avgs, datasets, reports)."""
+    seeds = cfg.experiment.seed_list
+    bar = Progress(3, "learn", progress)
+    got = collect_datasets(cfg.plant, cfg.camera, cfg.collect, seeds, cfg.experiment.dtype)
+    datasets, reports = [d for d, _ in got], [r for _, r in got]
+    bar.update(note=f"{np.mean([len(d) for d in datasets]):.0f} rows/seed")
+    models, _, etests, _ = fit_models(cfg.model, cfg.fit, datasets, seeds)
+    bar.update(note=f"e_u {np.mean([e.e_u for e in etests]):.2f}")
+    lo, hi = speed_band[0] * speed_um_s, speed_band[1] * speed_um_s
+    xr = []
+    for ds in datasets:
+        try:
+            xr.append(data.relative_distance_avg(ds, (lo, hi)))
+        except data.DataError as e:
+            raise data.DataError(f"x_r^avg: {e} (widen the speed band)") from e
+    bar.update()
+    return models, etests, xr, datasets, reports
+
+
 def stack(trees):
     """Stack same-structure pytrees along a new leading axis (for vmap)."""
     arrays = [eqx.filter(t, eqx.is_array) for t in trees]
@@ -199,3 +225,24 @@ def track(controllers, n: int, plant, params, camera, traj: trajectories.Traject
         "ref": ref_t,
         "policy_info": res.traj.policy_info,
     }
+
+
+def episode_metrics(r: dict) -> dict[str, np.ndarray]:
+    """Per-seed metrics of a :func:`track` result (arrays over seeds)."""
+    return {
+        "mean_error_um": r["err_path"].mean(axis=1),
+        "max_error_um": r["err_path"].max(axis=1),
+        "mean_time_error_um": r["err_time"].mean(axis=1),
+        "final_error_um": r["err_time"][:, -1],
+        "contact_rate": r["contact"].astype(float),
+        "min_s": r["s_min"],
+    }
+
+
+def summarize(per_seed: dict[str, np.ndarray]) -> dict[str, float]:
+    """{name: mean, name_std: std} over seeds."""
+    out = {}
+    for k, v in per_seed.items():
+        v = np.asarray(v, float)
+        out[k], out[k + "_std"] = float(v.mean()), float(v.std())
+    return out

@@ -24,7 +24,6 @@ EXPERIMENTS = (
     "track",
     "table1",
     "model_error",
-    "traj_compare",
     "table2",
     "navigation",
     "tune_gains",

@@ -313,11 +313,11 @@ def _model_free_info(obs, x_r, s, u, dx_u) -> ControlInfo:
 class PController(eqx.Module):
     """Model-free proportional baseline (paper Fig. "traj").
 
-    The robot is driven towards the pushing point x_p = x_des − d·(x_des − x_u)/‖x_des − x_u‖:
-    where it must sit, a standoff d behind the object, once the object is on its target.
-    u = sat(k_p (x_p − x_a), u_max) (the rolling direction is the direction to x_p), so the
-    robot rolls through the object's position whenever the object lies between it and x_p.
-    No distance constraint and no model: it can run into the object.
+    The robot is driven towards the pushing point x_p = x_u + d·(x_u − x_des)/‖x_u − x_des‖,
+    a distance d behind the object on the line from its target:
+    u = sat(k_p (x_p − x_a), u_max), the rolling direction being the direction to x_p.
+    It needs no model, but nothing keeps the robot off the object: when the object passes
+    its target, x_p jumps to the far side and the robot rolls straight at it.
 
     Attributes:
       gain: k_p, (rad/s)/µm.  u_max: rad/s.  standoff: d, µm.  r_a, r_u: radii, µm.
@@ -336,7 +336,7 @@ class PController(eqx.Module):
         x_r = obs.x_u - obs.x_a
         dx_u = obs.x_u - ref.x_des
         behind = geometry.unit(dx_u, fallback=-geometry.unit(x_r))
-        x_p = ref.x_des + self.standoff * behind
+        x_p = obs.x_u + self.standoff * behind
         u = _sat(self.gain * (x_p - obs.x_a), self.u_max)
         u = jnp.where(obs.valid, u, 0.0)
         s = geometry.normalized_distance(x_r, self.r_a, self.r_u)
