@@ -1,0 +1,143 @@
+"""Measurement model: what the microscope camera reports to the controller and the data set.
+
+A frame captured at time t reports both centres with isotropic Gaussian localization
+noise σ = noise_px · pixel_um (µm), is lost with probability ``dropout`` (then
+``valid = False`` and the positions are the last valid ones, as `Observation` promises),
+and reaches the controller ``latency_frames`` frames later. ``Observation.t`` is the
+capture time. The frame period 1/frame_rate is the control period of a rollout.
+
+Defaults: the paper's CMOS camera (HIKROBOT MV-CH050-10UM, Sony IMX264 sensor with
+3.45 µm pixels, ≤ 35 fps at full frame) behind a 20× objective gives 0.1725 µm/px; we
+take 30 fps, half-pixel sub-pixel localization noise, 1 % dropout and one frame latency.
+
+Units: s, Hz, µm, px.
+"""
+
+import dataclasses
+from typing import NamedTuple
+
+import equinox as eqx
+import jax.numpy as jnp
+import jax.random as jr
+
+from jaxpush._types import Array, Float, Key, Observation, Scalar, ScalarLike, Vec2
+from jaxpush.config import ConfigError
+
+__all__ = [
+    "CameraConfig",
+    "CameraParams",
+    "CameraState",
+    "camera_init",
+    "capture",
+    "observe",
+    "params_from_config",
+]
+
+
+class CameraParams(eqx.Module):
+    """Camera parameters (continuous ones traced; latency is structural)."""
+
+    frame_rate: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=30.0)  # Hz
+    pixel_um: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.1725)  # µm/px
+    noise_px: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.5)  # px
+    dropout: Float[Array, ""] = eqx.field(converter=jnp.asarray, default=0.01)  # probability
+    latency_frames: int = eqx.field(static=True, default=1)
+
+    @property
+    def period(self) -> Scalar:
+        """Frame (and control) period, s."""
+        return 1.0 / self.frame_rate
+
+
+class CameraState(NamedTuple):
+    """Frames in flight (oldest first, ``latency_frames + 1`` of them) and the last valid
+    measured positions."""
+
+    pending: Observation
+    last_x_a: Vec2
+    last_x_u: Vec2
+
+
+def capture(
+    params: CameraParams,
+    t: ScalarLike,
+    x_a: Vec2,
+    x_u: Vec2,
+    last_x_a: Vec2,
+    last_x_u: Vec2,
+    key: Key,
+) -> Observation:
+    """One frame at time t of the true centres (µm)."""
+    k1, k2 = jr.split(key)
+    sigma = params.noise_px * params.pixel_um
+    noise = sigma * jr.normal(k1, (2, 2), x_a.dtype)
+    valid = jr.uniform(k2, (), x_a.dtype) >= params.dropout
+    xa = jnp.where(valid, x_a + noise[0], last_x_a)
+    xu = jnp.where(valid, x_u + noise[1], last_x_u)
+    return Observation(t=jnp.asarray(t, x_a.dtype), x_a=xa, x_u=xu, valid=valid)
+
+
+def camera_init(params: CameraParams, t: ScalarLike, x_a: Vec2, x_u: Vec2) -> CameraState:
+    """A camera whose pipeline is filled with exact, valid frames of the initial state."""
+    n = params.latency_frames + 1
+    x_a = jnp.asarray(x_a)
+    t = jnp.asarray(t, x_a.dtype)
+    pending = Observation(
+        t=t - params.period * jnp.arange(n - 1, -1, -1, dtype=x_a.dtype),
+        x_a=jnp.broadcast_to(x_a, (n, 2)),
+        x_u=jnp.broadcast_to(jnp.asarray(x_u, x_a.dtype), (n, 2)),
+        valid=jnp.ones((n,), bool),
+    )
+    return CameraState(pending=pending, last_x_a=x_a, last_x_u=jnp.asarray(x_u, x_a.dtype))
+
+
+def observe(
+    params: CameraParams, state: CameraState, t: ScalarLike, x_a: Vec2, x_u: Vec2, key: Key
+) -> tuple[Observation, Observation, CameraState]:
+    """Capture a frame now and deliver the one captured ``latency_frames`` ago.
+
+    Returns (delivered observation, the fresh frame, new camera state).
+    """
+    frame = capture(params, t, x_a, x_u, state.last_x_a, state.last_x_u, key)
+    pending = Observation(
+        *(
+            jnp.concatenate([old[1:], new[None]])
+            for old, new in zip(state.pending, frame, strict=True)
+        )
+    )
+    delivered = Observation(*(x[0] for x in pending))
+    return delivered, frame, CameraState(pending=pending, last_x_a=frame.x_a, last_x_u=frame.x_u)
+
+
+@dataclasses.dataclass(frozen=True)
+class CameraConfig:
+    """[camera] section."""
+
+    frame_rate_hz: float = 30.0  # Hz, frames per second (= control rate)
+    pixel_um: float = 0.1725  # µm/px (3.45 µm pixels, 20× objective)
+    noise_px: float = 0.5  # px, localization noise (standard deviation per axis)
+    dropout: float = 0.01  # probability that a frame's detection is lost
+    latency_frames: int = 1  # frames between capture and delivery to the controller
+
+    def __post_init__(self):
+        if not self.frame_rate_hz > 0:
+            raise ConfigError(f"camera.frame_rate_hz: expected > 0, got {self.frame_rate_hz!r}")
+        if not self.pixel_um > 0:
+            raise ConfigError(f"camera.pixel_um: expected > 0, got {self.pixel_um!r}")
+        if not self.noise_px >= 0:
+            raise ConfigError(f"camera.noise_px: expected ≥ 0, got {self.noise_px!r}")
+        if not 0 <= self.dropout < 1:
+            raise ConfigError(f"camera.dropout: expected in [0, 1), got {self.dropout!r}")
+        if self.latency_frames < 0:
+            raise ConfigError(f"camera.latency_frames: expected ≥ 0, got {self.latency_frames!r}")
+
+
+def params_from_config(cfg: CameraConfig, dtype=None) -> CameraParams:
+    dtype = dtype or jnp.result_type(float)
+    return CameraParams(
+        frame_rate=jnp.asarray(cfg.frame_rate_hz, dtype),
+        pixel_um=jnp.asarray(cfg.pixel_um, dtype),
+        noise_px=jnp.asarray(cfg.noise_px, dtype),
+        dropout=jnp.asarray(cfg.dropout, dtype),
+        latency_frames=cfg.latency_frames,
+    )

@@ -1,0 +1,247 @@
+"""Manual-like exploration and training-set collection (paper §IV-A: "we manually
+manipulate the magnetic field's direction and angular velocity … to span a broad range
+of relative distances from contacting to keeping away").
+
+The :class:`ExplorationPolicy` plays the operator: every so often it picks a rolling
+direction and a frequency ω ∈ [omega_min, omega_max] and holds them for a random number
+of row intervals. Where it rolls depends on the observed normalized distance s:
+
+  s > s_far   steer back towards the object (direction x_r/‖x_r‖ ± spread_far);
+  s < s_near  sideways, never straight away: rolling away at s < s* drags the object
+              into the robot (the relative normal gain is positive there), so the
+              operator rolls at 45°–90° from the object direction;
+  otherwise   any direction.
+
+Commands change only at multiples of the row interval, so each data row (frame i →
+frame i + k, k = row_interval · frame_rate) has one command held over it, as
+``Dataset.from_tracks`` assumes. Rows use the *captured* frames (camera noise and
+dropout, no latency: the data set is built offline from time-stamped frames).
+
+Adhesion is never silent: frames at and after contact are marked unusable, the rows
+lost to contact are counted in the :class:`CollectReport`, and episodes are short
+independent tracks so one adhesion costs only the rest of its track.
+"""
+
+import dataclasses
+import warnings
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+
+from jaxpush import geometry
+from jaxpush._types import Array, Float, Int, Key, Observation, Reference, Vec2
+from jaxpush.config import ConfigError
+from jaxpush.data import Dataset, DropReport
+from jaxpush.sim import camera as cam
+from jaxpush.sim.plant import AbstractPlant
+from jaxpush.sim.rollout import plant_radius, rollout
+
+__all__ = [
+    "CollectConfig",
+    "CollectReport",
+    "ExplorationPolicy",
+    "ExplorationState",
+    "collect",
+]
+
+
+class ExplorationState(NamedTuple):
+    u: Vec2  # command being held, rad/s
+    left: Int[Array, ""]  # control periods left in the hold
+    key: Key
+
+
+class ExplorationPolicy(eqx.Module):
+    """Operator-like random exploration (policy protocol of ``sim.rollout``)."""
+
+    radius: Float[Array, ""]  # µm, sphere radius (s = ‖x_r‖/(2a))
+    omega_min: Float[Array, ""]  # rad/s
+    omega_max: Float[Array, ""]  # rad/s
+    s_near: Float[Array, ""]
+    s_far: Float[Array, ""]
+    spread_far: Float[Array, ""]  # rad, half-width of the heading back to the object
+    row_frames: int = eqx.field(static=True)  # control periods per row interval
+    hold_min_rows: int = eqx.field(static=True)
+    hold_max_rows: int = eqx.field(static=True)
+
+    def init(self, key: Key) -> ExplorationState:
+        dt = jnp.result_type(self.radius)
+        return ExplorationState(u=jnp.zeros((2,), dt), left=jnp.zeros((), jnp.int32), key=key)
+
+    def __call__(self, state: ExplorationState, obs: Observation, ref: Reference):
+        x_r = obs.x_u - obs.x_a
+        s = geometry.safe_norm(x_r) / (2.0 * self.radius)
+        key, k_dir, k_side, k_om, k_hold = jr.split(state.key, 5)
+        base = jnp.arctan2(x_r[1], x_r[0])
+        side = jnp.where(jr.bernoulli(k_side), 1.0, -1.0)
+        r = jr.uniform(k_dir, (), x_r.dtype)
+        far = base + self.spread_far * (2.0 * r - 1.0)
+        near = base + side * (0.25 + 0.25 * r) * jnp.pi
+        anywhere = 2.0 * jnp.pi * r
+        ang = jnp.where(s > self.s_far, far, jnp.where(s < self.s_near, near, anywhere))
+        omega = jr.uniform(k_om, (), x_r.dtype, self.omega_min, self.omega_max)
+        u_new = omega * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
+        rows = jr.randint(k_hold, (), self.hold_min_rows, self.hold_max_rows + 1)
+        change = state.left <= 0
+        u = jnp.where(change, u_new, state.u)
+        left = jnp.where(change, rows * self.row_frames, state.left) - 1
+        return u, ExplorationState(u=u, left=left, key=key), {"s_obs": s}
+
+
+@dataclasses.dataclass(frozen=True)
+class CollectConfig:
+    """[collect] section."""
+
+    n_tracks: int = 8  # independent exploration episodes
+    track_duration_s: float = 100.0  # s per episode
+    row_interval_s: float = 1.0  # s between the two frames of a finite-difference row
+    omega_min: float = 0.5  # rad/s
+    omega_max: float = 6.283185307179586  # rad/s (paper's u_max = 2π)
+    hold_min_rows: int = 2  # shortest hold, in row intervals
+    hold_max_rows: int = 8  # longest hold, in row intervals
+    s_near: float = 1.6  # below: roll sideways
+    s_far: float = 6.0  # above: roll back towards the object
+    spread_far_deg: float = 40.0  # deg, heading spread when steering back
+    s0_min: float = 1.5  # initial normalized distance range
+    s0_max: float = 5.0
+
+    def __post_init__(self):
+        def bad(name, why):
+            raise ConfigError(f"collect.{name}: {why}, got {getattr(self, name)!r}")
+
+        if self.n_tracks < 1:
+            bad("n_tracks", "expected ≥ 1")
+        for name in ("track_duration_s", "row_interval_s", "omega_max"):
+            if not getattr(self, name) > 0:
+                bad(name, "expected > 0")
+        if not 0 <= self.omega_min <= self.omega_max:
+            bad("omega_min", f"expected in [0, omega_max = {self.omega_max}]")
+        if not 1 <= self.hold_min_rows <= self.hold_max_rows:
+            bad("hold_min_rows", f"expected in [1, hold_max_rows = {self.hold_max_rows}]")
+        if not 1.0 < self.s_near < self.s_far:
+            bad("s_near", f"expected in (1, s_far = {self.s_far})")
+        if not 1.0 < self.s0_min <= self.s0_max:
+            bad("s0_min", f"expected in (1, s0_max = {self.s0_max}]")
+        if self.track_duration_s < 2 * self.row_interval_s:
+            bad("track_duration_s", f"expected ≥ 2 row intervals ({2 * self.row_interval_s} s)")
+
+
+class CollectReport(NamedTuple):
+    """What the collection produced and what it dropped (rows = row-interval pairs).
+
+    Attributes:
+      n_rows: rows in the data set.
+      n_contact_rows: rows dropped because the pair had adhered (or adhered during them).
+      n_tracks_contact: tracks that ended in adhesion.
+      n_invalid_rows: rows dropped for a lost detection (camera dropout).
+      drop: the DropReport of ``Dataset.from_tracks``.
+      s_range: (min, max) normalized distance over the kept rows.
+    """
+
+    n_rows: int
+    n_contact_rows: int
+    n_tracks_contact: int
+    n_invalid_rows: int
+    drop: DropReport
+    s_range: tuple[float, float]
+
+    def summary(self) -> str:
+        return (
+            f"{self.n_rows} rows; dropped {self.n_contact_rows} after contact "
+            f"({self.n_tracks_contact} tracks adhered), {self.n_invalid_rows} for lost "
+            f"detections; s in [{self.s_range[0]:.2f}, {self.s_range[1]:.2f}]"
+        )
+
+
+def collect(
+    cfg: CollectConfig,
+    plant: AbstractPlant,
+    params,
+    camera: cam.CameraParams,
+    key: Key,
+) -> tuple[Dataset, CollectReport]:
+    """Simulate the manual exploration and build the {x_r, v_u, v_r, u} data set.
+
+    Args:
+      cfg: the [collect] section.
+      plant, params: the plant and its PlantParams (or prepared tables).
+      camera: CameraParams (frame rate = control rate).
+      key: PRNG key.
+
+    Returns:
+      (dataset, report). Raises ``jaxpush.data.DataError`` if no row survives.
+    """
+    prepared = jax.jit(plant.prepare)(params)  # offline entry point: jit the one-time tables
+    a = plant_radius(prepared)
+    dtype = jnp.result_type(a)
+    frame_rate = float(camera.frame_rate)
+    row_frames = max(1, int(round(cfg.row_interval_s * frame_rate)))
+    n_rows_track = int(cfg.track_duration_s / cfg.row_interval_s)
+    T = (n_rows_track + 1) * row_frames  # one extra interval closes the last row
+    policy = ExplorationPolicy(
+        radius=jnp.asarray(a, dtype),
+        omega_min=jnp.asarray(cfg.omega_min, dtype),
+        omega_max=jnp.asarray(cfg.omega_max, dtype),
+        s_near=jnp.asarray(cfg.s_near, dtype),
+        s_far=jnp.asarray(cfg.s_far, dtype),
+        spread_far=jnp.asarray(np.deg2rad(cfg.spread_far_deg), dtype),
+        row_frames=row_frames,
+        hold_min_rows=cfg.hold_min_rows,
+        hold_max_rows=cfg.hold_max_rows,
+    )
+    refs = Reference(x_des=jnp.zeros((T, 2), dtype), v_des=jnp.zeros((T, 2), dtype))
+
+    def episode(k):
+        k_init, k_pol, k_run = jr.split(k, 3)
+        k_ang, k_s = jr.split(k_init)
+        ang = jr.uniform(k_ang, (), dtype, 0.0, 2.0 * jnp.pi)
+        s0 = jr.uniform(k_s, (), dtype, cfg.s0_min, cfg.s0_max)
+        x_u = 2.0 * a * s0 * jnp.stack([jnp.cos(ang), jnp.sin(ang)])
+        st0 = plant.init(prepared, jnp.zeros((2,), dtype), x_u)
+        res = rollout(policy, policy.init(k_pol), refs, plant, prepared, st0, camera, k_run)
+        return res.traj
+
+    traj = jax.jit(jax.vmap(episode))(jr.split(key, cfg.n_tracks))
+    frame = jax.tree_util.tree_map(np.asarray, traj.frame)
+    u = np.asarray(traj.u)
+    contact_before = np.concatenate(
+        [np.zeros((cfg.n_tracks, 1), bool), np.asarray(traj.contact)[:, :-1]], axis=1
+    )
+    # Row frames: every row_frames-th capture, plus the capture closing the last row.
+    idx = np.arange(0, T, row_frames)
+    sel = lambda x: x[:, idx]  # noqa: E731
+    t, xa, xu, uu = sel(frame.t), sel(frame.x_a), sel(frame.x_u), sel(u)
+    cam_ok, clean = sel(frame.valid), ~sel(contact_before)
+    valid = cam_ok & clean
+    track = np.broadcast_to(np.arange(cfg.n_tracks)[:, None], t.shape)
+    # Rows (i → i+1 inside a track) lost to contact, and to lost detections only.
+    pair_cam = cam_ok[:, :-1] & cam_ok[:, 1:]
+    pair_clean = clean[:, :-1] & clean[:, 1:]
+    n_contact = int(np.sum(pair_cam & ~pair_clean))
+    n_invalid = int(np.sum(~pair_cam))
+    flat = lambda x: x.reshape((-1,) + x.shape[2:])  # noqa: E731
+    ds, drop = Dataset.from_tracks(
+        flat(t),
+        flat(xa),
+        flat(xu),
+        flat(uu),
+        valid=flat(valid),
+        track=flat(track),
+        max_gap_s=1.5 * row_frames / frame_rate,
+    )
+    s = np.linalg.norm(np.asarray(ds.x_r), axis=1) / (2.0 * float(a))
+    report = CollectReport(
+        n_rows=len(ds),
+        n_contact_rows=n_contact,
+        n_tracks_contact=int(np.sum(np.asarray(traj.contact)[:, -1])),
+        n_invalid_rows=n_invalid,
+        drop=drop,
+        s_range=(float(s.min()), float(s.max())),
+    )
+    if report.n_contact_rows:
+        warnings.warn(f"collect: exploration adhered; {report.summary()}", stacklevel=2)
+    return ds, report

@@ -1,0 +1,186 @@
+"""Closed-loop rollout: record modes, vmap = loop, jit = no-jit, gradients at T = 0."""
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import pytest
+
+from jaxpush import geometry
+from jaxpush._types import Observation, Reference
+from jaxpush.sim import camera as cam
+from jaxpush.sim import plant as P
+from jaxpush.sim.rollout import rollout
+
+
+class TowardsTarget(eqx.Module):
+    """Tiny test policy: roll towards x_des at ω = gain·distance (capped), count calls."""
+
+    gain: jax.Array
+    omega_max: jax.Array
+
+    def __call__(self, state, obs: Observation, ref: Reference):
+        d = ref.x_des - obs.x_u
+        w = jnp.minimum(self.gain * geometry.safe_norm(d), self.omega_max)
+        u = jnp.where(obs.valid, w * geometry.unit(d), 0.0)
+        return u, state + 1, {"w": w}
+
+
+def _setup(
+    dtype=jnp.float32, T=24, temperature=298.0, noise=0.5, dropout=0.05, kind="quasi_static"
+):
+    p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), P.PlantParams())
+    p = eqx.tree_at(lambda q: q.temperature, p, jnp.asarray(temperature, dtype))
+    plant = P.make_plant(P.PlantConfig(kind=kind, substeps=2, table_size=65))
+    camera = cam.CameraParams(
+        frame_rate=jnp.asarray(2.0, dtype),
+        noise_px=jnp.asarray(noise, dtype),
+        dropout=jnp.asarray(dropout, dtype),
+        latency_frames=1,
+    )
+    x_des = jnp.stack([30.0 + jnp.arange(T, dtype=dtype), 5.0 * jnp.ones(T, dtype)], 1)
+    refs = Reference(x_des=x_des, v_des=jnp.zeros_like(x_des))
+    policy = TowardsTarget(gain=jnp.asarray(0.5, dtype), omega_max=jnp.asarray(2 * np.pi, dtype))
+    st0 = plant.init(p, jnp.zeros(2, dtype), jnp.array([25.0, 0.0], dtype))
+    return p, plant, camera, refs, policy, st0
+
+
+@pytest.fixture(scope="module")
+def qs():
+    p, plant, camera, refs, policy, st0 = _setup()
+    tb = jax.jit(plant.prepare)(p)
+    return tb, plant, camera, refs, policy, st0
+
+
+def _run(qs, key, record="full"):
+    tb, plant, camera, refs, policy, st0 = qs
+    return rollout(policy, jnp.int32(0), refs, plant, tb, st0, camera, key, record=record)
+
+
+_jrun = eqx.filter_jit(_run)
+
+
+def test_full_record_and_metrics(qs):
+    res = _jrun(qs, jr.key(0))
+    T = qs[3].x_des.shape[0]
+    assert res.traj.x_u.shape == (T, 2) and res.traj.obs.valid.shape == (T,)
+    assert int(res.policy_state) == T
+    np.testing.assert_allclose(res.metrics.err_mean, np.mean(res.traj.err), rtol=1e-5)
+    np.testing.assert_allclose(res.metrics.err_max, np.max(res.traj.err), rtol=1e-6)
+    assert float(res.metrics.s_min) <= float(np.min(res.traj.s)) + 1e-6
+    # the object was pushed: it moved towards the targets
+    assert float(res.state.x_u[0]) > float(qs[5].x_u[0]) + 0.5
+    # latency: each obs is the frame captured one period earlier
+    np.testing.assert_allclose(res.traj.obs.t[1:], res.traj.frame.t[:-1], rtol=1e-6)
+    np.testing.assert_allclose(res.traj.obs.x_u[1:], res.traj.frame.x_u[:-1], rtol=1e-6)
+
+
+@pytest.mark.parametrize("record", ["metrics", "decimate:4"])
+def test_record_modes_agree_with_full(qs, record):
+    full = _jrun(qs, jr.key(1))
+    other = _jrun(qs, jr.key(1), record=record)
+    for a, b in zip(
+        jax.tree_util.tree_leaves(full.metrics),
+        jax.tree_util.tree_leaves(other.metrics),
+        strict=True,
+    ):
+        np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float), rtol=1e-5)
+    np.testing.assert_allclose(full.state.x_u, other.state.x_u, rtol=1e-6)
+    if record == "metrics":
+        assert other.traj is None
+    else:
+        np.testing.assert_allclose(other.traj.x_u, full.traj.x_u[3::4], rtol=1e-6)
+
+
+def test_bad_record_mode(qs):
+    with pytest.raises(ValueError, match="record"):
+        _run(qs, jr.key(0), record="decimate:5")  # 24 not divisible by 5
+    with pytest.raises(ValueError, match="record"):
+        _run(qs, jr.key(0), record="sometimes")
+
+
+def test_vmap_over_seeds_equals_loop_and_no_retrace(qs):
+    traces = []
+
+    def f(key):
+        traces.append(1)
+        return _run(qs, key, record="metrics")
+
+    fj = jax.jit(f)
+    keys = jr.split(jr.key(5), 3)
+    batched = jax.jit(jax.vmap(f))(keys)
+    n0 = len(traces)
+    for i in range(3):
+        one = fj(keys[i])
+        np.testing.assert_allclose(one.state.x_u, batched.state.x_u[i], rtol=1e-5, atol=1e-5)
+        np.testing.assert_allclose(one.metrics.err_mean, batched.metrics.err_mean[i], rtol=1e-5)
+    assert len(traces) == n0 + 1  # the second and third calls did not retrace
+    # different seeds really differ (Brownian motion + camera noise)
+    assert float(jnp.abs(batched.state.x_u[0] - batched.state.x_u[1]).max()) > 1e-3
+
+
+def test_jit_equals_nojit():
+    p, plant, camera, refs, policy, st0 = _setup(T=2)
+    tb = jax.jit(plant.prepare)(p)
+    f = lambda key: rollout(policy, jnp.int32(0), refs, plant, tb, st0, camera, key)  # noqa: E731
+    jitted = jax.jit(f)(jr.key(2))
+    with jax.disable_jit():
+        ref = f(jr.key(2))
+    np.testing.assert_allclose(ref.traj.x_u, jitted.traj.x_u, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(ref.traj.u, jitted.traj.u, rtol=1e-5, atol=1e-5)
+
+
+def test_vmap_over_plant_params():
+    p, plant, camera, refs, policy, st0 = _setup(temperature=0.0, noise=0.0, dropout=0.0)
+    hs = jnp.array([7.0, 8.0])
+    ps = jax.vmap(lambda h: eqx.tree_at(lambda q: q.h_u, p, h))(hs)
+
+    def f(q):
+        res = rollout(
+            policy, jnp.int32(0), refs, plant, q, st0, camera, jr.key(0), record="metrics"
+        )
+        return res.state.x_u
+
+    batched = jax.jit(jax.vmap(f))(ps)
+    for i, h in enumerate(hs):
+        one = jax.jit(f)(eqx.tree_at(lambda q: q.h_u, p, h))
+        np.testing.assert_allclose(batched[i], one, rtol=1e-5)
+    assert float(jnp.abs(batched[0] - batched[1]).max()) > 1e-3
+
+
+@pytest.mark.parametrize(
+    "kind",
+    ["quasi_static", pytest.param("full", marks=pytest.mark.slow)],  # full: ~2.5 min
+)
+def test_gradient_of_deterministic_rollout_matches_finite_differences(x64, kind):
+    T = 6 if kind == "quasi_static" else 3
+    p, plant, camera, refs, policy, st0 = _setup(
+        jnp.float64, T=T, temperature=0.0, noise=0.0, dropout=0.0, kind=kind
+    )
+    st0 = st0._replace(x_u=jnp.array([22.0, 4.0]))
+
+    def loss(h_a, moment, gain):
+        q = eqx.tree_at(lambda q: (q.h_a, q.moment), p, (h_a, moment))
+        pol = eqx.tree_at(lambda m: m.gain, policy, gain)
+        res = rollout(pol, jnp.int32(0), refs, plant, q, st0, camera, jr.key(0), record="metrics")
+        return jnp.sum(res.state.x_u) + jnp.sum(res.state.x_a) + res.metrics.err_mean
+
+    args = (
+        jnp.asarray(7.5),
+        jnp.asarray(10.0 if kind == "quasi_static" else 2.0),
+        jnp.asarray(0.5),
+    )
+    val, grads = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))(*args)
+    assert np.isfinite(float(val))
+    f = jax.jit(loss)
+    for i, eps in enumerate([1e-5, 1e-5, 1e-6]):
+        up = list(args)
+        dn = list(args)
+        up[i] = up[i] + eps
+        dn[i] = dn[i] - eps
+        fd = (f(*up) - f(*dn)) / (2 * eps)
+        np.testing.assert_allclose(float(grads[i]), float(fd), rtol=1e-5, atol=1e-8)
+    assert abs(float(grads[0])) > 1e-4  # the height matters
+    if kind == "full":
+        assert abs(float(grads[1])) > 1e-6  # the moment matters (lag transient, near step-out)
