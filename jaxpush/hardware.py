@@ -4,8 +4,10 @@ Abstraction: handles (plain Python objects, never traced) around the rig of the 
 an inverted microscope with a CMOS camera, a three-axis Helmholtz coil driven by servo
 amplifiers whose analog inputs are set by a microcontroller/DAQ board, and a PC. The
 loop is ``frame → detect → observation (µm) → tick → field → coil currents → driver``;
-``tick`` is any callable (the lead builds it from the AOT-compiled controller step).
-Nothing here imports jax; ``log_to_dataset`` imports :mod:`jaxpush.data` lazily.
+``tick`` is any callable with the NumPy signature of :data:`Tick`; :func:`make_tick`
+builds it from the controller step compiled ahead of time (:class:`ControllerTick`, with
+the exact QP or a proxsuite QP). Only the tick uses jax; ``log_to_dataset`` imports
+:mod:`jaxpush.data` lazily.
 
 Field (paper eq. 1, generalized to any rolling direction). For a command u ∈ R² (rad/s)
 with ω = ‖u‖ and û = u/ω, the field is
@@ -81,9 +83,16 @@ from pathlib import Path
 from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import cv2
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.tree_util as jtu
 import numpy as np
 
+from jaxpush import adapt, control, geometry
+from jaxpush._types import Observation, Reference
 from jaxpush.config import ConfigError
+from jaxpush.qp import ProxsuiteDiskQP, controller_qp
 from jaxpush.vision import (
     Calibration,
     CalibrationError,
@@ -96,6 +105,7 @@ from jaxpush.vision import (
 
 __all__ = [
     "Camera",
+    "ControllerTick",
     "FieldConfig",
     "FieldDriver",
     "FieldGenerator",
@@ -114,6 +124,7 @@ __all__ = [
     "SimulatedCamera",
     "SimulatedDriver",
     "StartupError",
+    "TickInfo",
     "WaveformRecorder",
     "check_files",
     "crc16",
@@ -121,6 +132,7 @@ __all__ = [
     "load_calibration",
     "log_to_arrays",
     "log_to_dataset",
+    "make_tick",
     "read_log",
     "read_waveform",
     "replay",
@@ -1615,3 +1627,451 @@ def replay(
     finally:
         cam.close()
     return ReplayResult(records, k, max_diff if logged else float("nan"), mism)
+
+
+# --------------------------------------------------------------------------- the controller tick
+
+
+class TickInfo(Mapping):
+    """Per-tick diagnostics as a read-only mapping over one flat NumPy vector.
+
+    Keys are the :class:`jaxpush.control.ControlInfo` fields (``s``, ``active``,
+    ``constraint``, ``feasible``, ``xdot_u_pred`` …, scalars as float, vectors as (n,)
+    arrays) plus ``k`` (the reference index used) and, for the proxsuite backend,
+    ``qp_iterations``. Values are decoded on access, so building one costs nothing on the
+    hot path. ``tick_error`` (1.0) is the only key when the tick failed.
+    """
+
+    __slots__ = ("_vec", "_layout", "_extra")
+
+    def __init__(self, vec: np.ndarray, layout: Mapping[str, tuple[int, int]], extra=None):
+        self._vec, self._layout, self._extra = vec, layout, extra or {}
+
+    def __getitem__(self, key):
+        if key in self._extra:
+            return self._extra[key]
+        i, j = self._layout[key]
+        return float(self._vec[i]) if j == i + 1 else self._vec[i:j].copy()
+
+    def __iter__(self):
+        yield from self._layout
+        yield from self._extra
+
+    def __len__(self):
+        return len(self._layout) + len(self._extra)
+
+    def __repr__(self):
+        return f"TickInfo({dict(self)!r})"
+
+
+class _Packer:
+    """Leaves ↔ one flat vector of ``dtype`` (casts are exact for bools and small ints).
+
+    One array per executable argument: the compiled call then costs one buffer per
+    argument instead of one per pytree leaf, and no pytree is flattened per tick.
+    """
+
+    def __init__(self, leaves, dtype):
+        self.dtype = dtype
+        self.specs = [(tuple(np.shape(x)), jnp.result_type(x)) for x in leaves]
+        self.sizes = [math.prod(s) for s, _ in self.specs]
+        self.size = sum(self.sizes)
+
+    def pack(self, leaves):
+        if not leaves:
+            return jnp.zeros((0,), self.dtype)
+        return jnp.concatenate([jnp.ravel(jnp.asarray(x)).astype(self.dtype) for x in leaves])
+
+    def unpack(self, vec):
+        out, i = [], 0
+        for (shape, dt), n in zip(self.specs, self.sizes, strict=True):
+            out.append(vec[i : i + n].reshape(shape).astype(dt))
+            i += n
+        return out
+
+
+def _layout_of(tree, names, start: int) -> tuple[dict[str, tuple[int, int]], int]:
+    lay, i = {}, start
+    for name, leaf in zip(names, tree, strict=True):
+        n = math.prod(np.shape(leaf))
+        lay[name] = (i, i + n)
+        i += n
+    return lay, i
+
+
+def _flat_info(info, dtype):
+    return [jnp.ravel(jnp.asarray(v)).astype(dtype) for v in info]
+
+
+def _aqp_problem(ctrl, state, obs, ref):
+    """AdaptiveQP's step up to its QP: (H, c, a, b) and what :func:`_aqp_finish` needs.
+
+    Mirrors ``control.AdaptiveQP.__call__`` line by line (tests/test_hardware_sim.py
+    checks ``_aqp_problem`` → ``solve_disk_halfplane`` → ``_aqp_finish`` against
+    ``control.step``), so that a QP solved outside JAX can be put in the middle.
+    """
+    model = adapt.apply(ctrl.model, adapt.AdaptState(state.W_u, state.W_r))
+    x_r = obs.x_u - obs.x_a
+    ok, dts, e_u, e_r = control._measure(state, obs, x_r, model)
+    tau1 = jnp.where((ctrl.antiwindup > 0) & state.prev_saturated, 0.0, ctrl.tau1)
+    new = adapt.update(
+        adapt.AdaptState(state.W_u, state.W_r), model, state.prev_x_r, state.prev_u,
+        state.prev_dx_u, state.prev_dx_r, e_u, e_r, dts, tau1, ctrl.tau2, ctrl.lam,
+        ctrl.w_bound, ctrl.normalize > 0,
+    )
+    do_adapt = ok & (ctrl.adapt > 0)
+    W_u = jnp.where(do_adapt, new.W_u, state.W_u)
+    W_r = jnp.where(do_adapt, new.W_r, state.W_r)
+    model = adapt.apply(model, adapt.AdaptState(W_u, W_r))
+    dx_u, dx_r, vu_ide, vr_ide = control.ideal_velocities(
+        obs.x_u, x_r, ref.x_des, ctrl.x_r_avg, ctrl.alpha
+    )
+    g_u, g_r = model.gains(x_r)
+    s = geometry.normalized_distance(x_r, model.r_a, model.r_u)
+    H, c, a, b = controller_qp(g_u, g_r, vu_ide, vr_ide, ctrl.lam, x_r, s, ctrl.s_min,
+                               ctrl.s_max)
+    mid = (W_u, W_r, x_r, dx_u, dx_r, g_u, g_r, s, e_u, e_r, do_adapt)
+    return (H, c, a, b), mid
+
+
+def _aqp_finish(ctrl, state, obs, mid, u, active, feasible):
+    """AdaptiveQP's step after its QP: (u, state, ControlInfo), as in ``control``."""
+    W_u, W_r, x_r, dx_u, dx_r, g_u, g_r, s, e_u, e_r, do_adapt = mid
+    u = jnp.where(obs.valid, u, 0.0)
+    too_close = s <= ctrl.s_min
+    too_far = s >= ctrl.s_max
+    info = control.ControlInfo(
+        s=s,
+        active=jnp.asarray(active, jnp.int32),
+        constraint=jnp.where(too_close, -1, jnp.where(too_far, 1, 0)).astype(jnp.int32),
+        feasible=jnp.asarray(feasible),
+        xdot_u_pred=g_u @ u,
+        xdot_r_pred=g_r @ u,
+        e_u=e_u,
+        e_r=e_r,
+        dx_u=dx_u,
+        valid=jnp.asarray(obs.valid),
+        adapted=do_adapt,
+    )
+    saturated = info.active >= 2
+    return u, control._next_state(state, obs, x_r, u, dx_u, dx_r, W_u, W_r, saturated), info
+
+
+_N_IN = 10  # t, x_a (2), x_u (2), valid, x_des (2), v_des (2)
+
+
+class ControllerTick:
+    """The compiled controller step behind the loop's NumPy tick signature.
+
+    ``tick(t, x_a_um | None, x_u_um | None, valid) -> (u (2,) float64 rad/s, TickInfo)``.
+
+    Backends:
+      "exact"      ``control.step`` (the exact closed-form QP inside) compiled ahead of
+                   time as ONE XLA executable ``carry' = f(params, carry, inputs)`` over
+                   three flat vectors: the controller's arrays, the carry (controller
+                   state followed by u and the diagnostics of the last tick; it stays a
+                   device array between ticks) and the 10 inputs of this frame. Any
+                   controller of :mod:`jaxpush.control` works.
+      "proxsuite"  :class:`jaxpush.control.AdaptiveQP` only: two compiled pieces around a
+                   :class:`jaxpush.qp.ProxsuiteDiskQP` solve in NumPy — ``pre`` (the
+                   prediction errors, the online weight update, the ideal velocities and
+                   the QP data H, c, a, b) and ``post`` (command, next state,
+                   diagnostics). The QP is the inscribed-64-gon problem, so u differs from
+                   the exact step by at most the polygon bound of
+                   :func:`jaxpush.qp.polygon_error_bound` (plus proxsuite's tolerance); if
+                   proxsuite fails (not solved) its fallback value is used and
+                   ``feasible`` = 0.
+
+    Time: the controller sees t − t0 (t0 = the first tick's t unless given), subtracted in
+    float64 on the host, so a float32 controller keeps sub-millisecond frame intervals
+    even on a clock that reads 10⁵ s.
+
+    References: a :class:`Reference` with a leading time axis (the sequence of
+    :func:`jaxpush.trajectories.references`) is indexed by the tick count k (the frame
+    index, as in the simulator's rollout) or, when ``dt`` is given, by round((t − t0)/dt);
+    the index is held at the last sample. A Reference without time axis is constant. A
+    callable ``references(t_rel, k) -> (x_des, v_des)`` is called per tick.
+
+    Bad data never raises: a missing, non-finite or wrongly shaped position or
+    ``valid = False`` gives an invalid observation (last valid positions, u = 0 by the
+    controller, no adaptation); any other failure returns u = 0 with
+    ``info = {"tick_error": 1.0}`` and is counted in ``errors`` (``last_error`` keeps it).
+
+    Attributes:
+      state: the controller state after the last tick (a :class:`ControlState`, on host).
+      k: ticks so far.  t0: the time origin (None before the first tick).
+      compile_s: ahead-of-time compile time.  backend, dtype.
+    """
+
+    def __init__(
+        self,
+        controller,
+        state0=None,
+        references=None,
+        *,
+        backend: str = "exact",
+        dtype=None,
+        dt: float | None = None,
+        t0: float | None = None,
+        n_sides: int = 64,
+        eps_abs: float = 1e-9,
+        warmup: bool = True,
+    ):
+        if backend not in ("exact", "proxsuite"):
+            raise ValueError(f"backend: expected 'exact' or 'proxsuite', got {backend!r}")
+        if backend == "proxsuite" and not isinstance(controller, control.AdaptiveQP):
+            raise ValueError(
+                "backend 'proxsuite': only control.AdaptiveQP solves a QP, got "
+                f"{type(controller).__name__}"
+            )
+        arrays, self._static = eqx.partition(controller, eqx.is_array)
+        p_leaves, self._p_def = jtu.tree_flatten(arrays)
+        floats = [x for x in p_leaves if jnp.issubdtype(jnp.result_type(x), jnp.floating)]
+        self.dtype = jnp.dtype(dtype or (jnp.result_type(*floats) if floats else jnp.float32))
+        state0 = controller.init() if state0 is None else state0
+        s_leaves, self._s_def = jtu.tree_flatten(state0)
+        self._pp = _Packer(p_leaves, self.dtype)
+        self._sp = _Packer(s_leaves, self.dtype)
+        self.backend = backend
+        self.controller = controller
+        self.set_references(references, dt=dt, t0=t0)
+
+        dtype_ = self.dtype
+        obs_s = jax.ShapeDtypeStruct((_N_IN,), dtype_)
+        info_s = jax.eval_shape(
+            lambda p, s, i: control.step(*self._unpack(p, s, i))[2],
+            jax.ShapeDtypeStruct((self._pp.size,), dtype_),
+            jax.ShapeDtypeStruct((self._sp.size,), dtype_),
+            obs_s,
+        )
+        lay, n = _layout_of(info_s, control.ControlInfo._fields, self._sp.size + 2)
+        self._layout = {"u": (self._sp.size, self._sp.size + 2), **lay}
+        self._u_slice = slice(self._sp.size, self._sp.size + 2)
+        self._carry_size = n
+
+        self._pvec = jax.device_put(self._pp.pack(p_leaves))
+        carry0 = jnp.zeros((n,), dtype_).at[: self._sp.size].set(self._sp.pack(s_leaves))
+        self._carry0 = jax.device_put(carry0)
+        self._carry = self._carry0
+        t_c = time.perf_counter()
+        if backend == "exact":
+            self._f = jax.jit(self._exact).lower(self._pvec, self._carry, obs_s).compile()
+        else:
+            self._qp = ProxsuiteDiskQP(n_sides=n_sides, eps_abs=eps_abs)
+            self._u_max = float(controller.u_max)
+            mid_s = jax.eval_shape(self._pre_mid, self._pvec, self._carry, obs_s)
+            mid_leaves, self._mid_def = jtu.tree_flatten(mid_s)
+            self._mid = _Packer(mid_leaves, dtype_)
+            self._pre = jax.jit(self._pre_fn).lower(self._pvec, self._carry, obs_s).compile()
+            pre_s = jax.ShapeDtypeStruct((9 + self._mid.size,), dtype_)
+            qp_s = jax.ShapeDtypeStruct((4,), dtype_)
+            self._post = jax.jit(self._post_fn).lower(
+                self._pvec, self._carry, obs_s, pre_s, qp_s
+            ).compile()
+        self.compile_s = time.perf_counter() - t_c
+        self.k = 0
+        self.errors = 0
+        self.last_error: str | None = None
+        self._last_xa = np.zeros(2)
+        self._last_xu = np.zeros(2)
+        self._last_t = 0.0
+        self._np_dtype = np.dtype(dtype_)
+        if warmup:
+            self._warmup()
+
+    def set_references(self, references, *, dt: float | None = None,
+                       t0: float | None = None) -> None:
+        """Track other references (host-side only: nothing is recompiled); see the class
+        doc for the forms, ``dt`` and ``t0``. Does not reset the controller state."""
+        if dt is not None and not (math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: expected a positive number of seconds, got {dt!r}")
+        self._refs = self._reference_table(references)
+        self.dt = dt
+        self._t0_given = t0
+        self.t0 = t0
+
+    # -- construction helpers
+    def _reference_table(self, references):
+        if references is None:
+            raise ValueError("references: expected a Reference (sequence) or a callable")
+        if callable(references) and not isinstance(references, tuple):
+            self._ref_fn = references
+            return None
+        self._ref_fn = None
+        x = np.asarray(references[0], np.float64)
+        v = np.asarray(references[1], np.float64)
+        if x.shape == (2,):
+            x, v = x[None], v.reshape(1, 2)
+        if x.ndim != 2 or x.shape[1] != 2 or v.shape != x.shape or len(x) == 0:
+            raise ValueError(
+                f"references: expected x_des, v_des of shape (T, 2) or (2,), got {x.shape}, "
+                f"{v.shape}"
+            )
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(v))):
+            raise ValueError("references: non-finite x_des or v_des")
+        return np.concatenate([x, v], axis=1)
+
+    def _unpack(self, pvec, carry, inp):
+        ctrl = eqx.combine(jtu.tree_unflatten(self._p_def, self._pp.unpack(pvec)), self._static)
+        state = jtu.tree_unflatten(self._s_def, self._sp.unpack(carry[: self._sp.size]))
+        obs = Observation(t=inp[0], x_a=inp[1:3], x_u=inp[3:5], valid=inp[5] > 0.5)
+        ref = Reference(x_des=inp[6:8], v_des=inp[8:10])
+        return ctrl, state, obs, ref
+
+    def _carry_of(self, u, state, info):
+        parts = [self._sp.pack(jtu.tree_leaves(state)), u.astype(self.dtype)]
+        return jnp.concatenate(parts + _flat_info(info, self.dtype))
+
+    def _exact(self, pvec, carry, inp):
+        u, state, info = control.step(*self._unpack(pvec, carry, inp))
+        return self._carry_of(u, state, info)
+
+    def _pre_mid(self, pvec, carry, inp):
+        return _aqp_problem(*self._unpack(pvec, carry, inp))[1]
+
+    def _pre_fn(self, pvec, carry, inp):
+        (H, c, a, b), mid = _aqp_problem(*self._unpack(pvec, carry, inp))
+        head = [jnp.ravel(H), c, a, jnp.reshape(b, (1,))]
+        return jnp.concatenate([x.astype(self.dtype) for x in head] + [self._mid.pack(mid)])
+
+    def _post_fn(self, pvec, carry, inp, pre, qp):
+        ctrl, state, obs, _ = self._unpack(pvec, carry, inp)
+        mid = jtu.tree_unflatten(self._mid_def, self._mid.unpack(pre[9:]))
+        u, state, info = _aqp_finish(ctrl, state, obs, mid, qp[0:2], qp[2].astype(jnp.int32),
+                                     qp[3] > 0.5)
+        return self._carry_of(u, state, info)
+
+    def _warmup(self):
+        inp = np.zeros(_N_IN, self._np_dtype)
+        inp[6:8] = self._refs[0, :2] if self._refs is not None else 0.0
+        for _ in range(3):  # the first calls build the C++ fast path and allocate
+            if self.backend == "exact":
+                np.asarray(self._f(self._pvec, self._carry0, inp))
+            else:
+                pre = np.asarray(self._pre(self._pvec, self._carry0, inp))
+                self._solve(pre)
+                q = np.zeros(4, self._np_dtype)
+                np.asarray(self._post(self._pvec, self._carry0, inp, pre, q))
+
+    def _solve(self, pre: np.ndarray) -> np.ndarray:
+        u, qi = self._qp.solve(pre[0:4].reshape(2, 2), pre[4:6], self._u_max, pre[6:8],
+                               pre[8])
+        self._qp_iter = qi.iterations
+        return np.array([u[0], u[1], qi.active, float(qi.feasible)], self._np_dtype)
+
+    # -- the tick
+    def _position(self, x, last):
+        if x is None:
+            return last, False
+        try:
+            a = np.asarray(x, np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            return last, False
+        if a.shape != (2,) or not np.isfinite(a).all():
+            return last, False
+        return a, True
+
+    def __call__(self, t, x_a=None, x_u=None, valid=True):
+        try:
+            t = float(t)
+            if self.t0 is None:
+                self.t0 = t if math.isfinite(t) else 0.0
+            t_rel = t - self.t0
+            ok_t = math.isfinite(t_rel)
+            if not ok_t:
+                t_rel = self._last_t
+            xa, ok_a = self._position(x_a, self._last_xa)
+            xu, ok_u = self._position(x_u, self._last_xu)
+            ok = bool(valid) and ok_a and ok_u and ok_t
+            if ok:
+                self._last_xa, self._last_xu, self._last_t = xa, xu, t_rel
+            k = self.k
+            if self._ref_fn is not None:
+                r = self._ref_fn(t_rel, k)
+                ref = np.concatenate([np.asarray(r[0], np.float64).reshape(2),
+                                      np.asarray(r[1], np.float64).reshape(2)])
+                k_ref = k
+            else:
+                n = len(self._refs)
+                k_ref = k if self.dt is None else int(round(t_rel / self.dt))
+                k_ref = min(max(k_ref, 0), n - 1)
+                ref = self._refs[k_ref]
+            inp = np.array(
+                [t_rel, xa[0], xa[1], xu[0], xu[1], 1.0 if ok else 0.0,
+                 ref[0], ref[1], ref[2], ref[3]],
+                self._np_dtype,
+            )
+            extra = {"k": float(k_ref)}
+            if self.backend == "exact":
+                carry = self._f(self._pvec, self._carry, inp)
+            else:
+                pre = self._pre(self._pvec, self._carry, inp)
+                q = self._solve(np.asarray(pre))
+                carry = self._post(self._pvec, self._carry, inp, pre, q)
+                extra["qp_iterations"] = float(self._qp_iter)
+            out = np.asarray(carry)
+            u = out[self._u_slice].astype(np.float64)
+            if not np.isfinite(u).all():
+                raise FloatingPointError("non-finite command")
+            self._carry = carry
+            self.k = k + 1
+            return u, TickInfo(out, self._layout, extra)
+        except Exception as e:  # the loop must never see an exception from the tick
+            self.errors += 1
+            self.last_error = f"{type(e).__name__}: {e}"
+            self.k += 1
+            return np.zeros(2), {"tick_error": 1.0}
+
+    def reset(self, state0=None) -> None:
+        """Back to the initial (or a given) controller state, tick count 0, t0 unset."""
+        if state0 is None:
+            self._carry = self._carry0
+        else:
+            leaves = jtu.tree_leaves(state0)
+            c = jnp.zeros((self._carry_size,), self.dtype)
+            self._carry = jax.device_put(c.at[: self._sp.size].set(self._sp.pack(leaves)))
+        self.k = 0
+        self.t0 = self._t0_given
+        self._last_xa, self._last_xu, self._last_t = np.zeros(2), np.zeros(2), 0.0
+
+    @property
+    def state(self):
+        """The controller state after the last tick (host NumPy leaves)."""
+        vec = np.asarray(self._carry)[: self._sp.size]
+        leaves = [np.asarray(x) for x in self._sp.unpack(vec)]
+        return jtu.tree_unflatten(self._s_def, leaves)
+
+
+def make_tick(
+    controller,
+    state0=None,
+    references=None,
+    dtype=None,
+    *,
+    backend: str = "exact",
+    dt: float | None = None,
+    t0: float | None = None,
+    n_sides: int = 64,
+    warmup: bool = True,
+) -> ControllerTick:
+    """A :class:`ControllerTick` (AOT-compiled, warmed up) for :class:`RealTimeLoop`.
+
+    Args:
+      controller: a controller of :mod:`jaxpush.control` (``make_controller``).
+      state0: its initial state (default ``controller.init()``).
+      references: Reference sequence (T, 2)/(T, 2), a constant Reference, or a callable
+        ``(t_rel, k) -> (x_des, v_des)``; see :class:`ControllerTick`.
+      dtype: the compiled dtype (default: the controller's float dtype).
+      backend: "exact" or "proxsuite" (AdaptiveQP only).
+      dt: index references by time (s per sample) instead of by tick count.
+      t0: time origin subtracted from t (default: the first tick's t).
+      n_sides: polygon sides of the proxsuite backend.
+
+    Latency: a tick costs one executable call (exact) — the floor of an XLA CPU dispatch —
+    plus a few µs of NumPy. Run the process with ``JAX_CPU_ENABLE_ASYNC_DISPATCH=false``
+    (or ``jax.config.update("jax_cpu_enable_async_dispatch", False)`` before the first
+    JAX computation): the step then runs on the calling thread instead of being handed to
+    a worker thread and waited for, which halves the tick on a CPU.
+    """
+    return ControllerTick(controller, state0, references, backend=backend, dtype=dtype, dt=dt,
+                          t0=t0, n_sides=n_sides, warmup=warmup)

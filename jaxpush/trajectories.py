@@ -325,12 +325,12 @@ class TrajectoryConfig:
                 raise ConfigError(f"trajectory.{name}: expected > 0, got {getattr(self, name)!r}")
         if self.lookahead_um < 0:
             raise ConfigError(f"trajectory.lookahead_um: expected >= 0, got {self.lookahead_um}")
+        if self.hold_s < 0:
+            raise ConfigError(f"trajectory.hold_s: expected >= 0, got {self.hold_s}")
 
     def lookahead_steps(self, dt: float) -> int:
         """Control periods of the lookahead distance at the nominal speed (≥ 1)."""
         return max(1, round(self.lookahead_um / (self.speed_um_s * dt)))
-        if self.hold_s < 0:
-            raise ConfigError(f"trajectory.hold_s: expected >= 0, got {self.hold_s}")
 
 
 def from_config(cfg: TrajectoryConfig, dt: float, origin=(0.0, 0.0)) -> Trajectory:

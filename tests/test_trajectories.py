@@ -76,6 +76,8 @@ def test_bad_inputs():
         T.from_points(np.array([[0.0, np.nan], [1.0, 1.0]]), 1.0, 0.1)
     with pytest.raises(ConfigError, match="not continuous"):
         T.sample_path([T.Line((0, 0), (1, 0)), T.Line((2, 0), (3, 0))], 1.0, 0.1)
+    with pytest.raises(ConfigError, match="trajectory.hold_s"):
+        T.TrajectoryConfig(hold_s=-1.0)
     with pytest.raises(ConfigError, match="trajectory.letter"):
         from_dict(T.TrajectoryConfig, {"letter": "Q"})
 

@@ -1,0 +1,385 @@
+"""``jaxpush hardware --sim CONFIG``: the real-time loop against a simulated rig.
+
+Everything a real run does, with the microscope and the coils replaced by the simulator:
+
+  simulated camera   renders the full plant's *true* state into a grayscale frame through
+                     a pixel ↔ µm calibration (jaxpush.vision.render, shot/read noise,
+                     illumination gradient, optional debris);
+  loop               detect → track → µm → tick (the AOT-compiled controller step,
+                     jaxpush.hardware.make_tick, backend "exact" or "proxsuite") → safety →
+                     rotating-field generator → coil currents → simulated driver;
+  plant              after each frame the loop's ``on_command`` hook advances the full plant
+                     by one frame period with the command the field generator was set to
+                     (ω = its rotation rate, û = its rolling direction; the generator's ω
+                     bound and zero threshold apply). The coil currents themselves (slew
+                     and current limits) reach the driver and the log, not the plant.
+
+The model comes from ``hardware.model_file`` (a ``jaxpush.model.save_model`` file; its
+``meta.x_r_avg_um`` or ``control.x_r_avg_um`` gives the standoff) or, by default, is learned
+first with the experiment pipeline (collect on the simulator → fit → x_r^avg from the rows
+whose object speed lies in ``hardware.speed_band`` × the trajectory speed) and saved as
+``model.eqx``. The calibration comes from ``hardware.calibration_file`` or is built from
+``camera.pixel_um`` with the trajectory centred in the frame.
+
+Brownian increments use the same keys as ``sim.rollout`` with the experiment seed
+(``jr.key(1000 + seed)`` split per frame, as ``experiments.pipeline.track``), so with
+``hardware.compare_rollout`` the pure-simulation episode (camera model instead of rendered
+frames, latency 0, no dropout) is run on the same plant, controller, noise and frames and
+reported beside the loop's numbers.
+
+Writes into the output directory: ``log.jsonl`` (the loop's JSON-lines log),
+``metrics.json``, ``config.toml`` (resolved), ``calibration.json``, ``tracking.png``,
+``frames.avi`` with ``hardware.record_video`` and, when it was fitted here, ``model.eqx``.
+Missing or malformed calibration/model files stop the run before anything starts, naming
+the file (jaxpush.hardware.check_files).
+"""
+
+import dataclasses
+import sys
+import time
+from pathlib import Path
+from typing import Literal
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+
+from experiments import pipeline as PL
+from experiments.common import write_json
+from jaxpush import config as C
+from jaxpush import control, data, hardware, model, plots, trajectories
+from jaxpush.config import ConfigError
+from jaxpush.control import ControlConfig
+from jaxpush.fit import FitConfig
+from jaxpush.hardware import FieldConfig, LoopConfig
+from jaxpush.model import ModelConfig
+from jaxpush.sim import camera as cam
+from jaxpush.sim import collect as col
+from jaxpush.sim import plant as pl
+from jaxpush.sim import rollout as ro
+from jaxpush.trajectories import TrajectoryConfig
+from jaxpush.vision import Calibration, RenderConfig
+
+__all__ = ["Config", "HardwareSection", "SimRig", "cli_hardware", "planted_model", "run"]
+
+
+@dataclasses.dataclass(frozen=True)
+class HardwareSection:
+    """[hardware] section: files, tick backend, frames and the rendered camera."""
+
+    model_file: str = ""  # jaxpush model file; "" = collect and fit on the simulator first
+    calibration_file: str = ""  # calibration JSON; "" = from camera.pixel_um, path centred
+    backend: Literal["exact", "proxsuite"] = "exact"  # QP of the compiled tick
+    frames: int = 0  # frames to run; 0 = the whole trajectory
+    width_px: int = 320  # rendered frame width, px
+    height_px: int = 240  # rendered frame height, px
+    debris: int = 0  # static debris particles in the frames
+    speed_band: tuple[float, float] = (0.5, 1.5)  # x_r^avg rows: object speed / nominal speed, –
+    compare_rollout: bool = True  # also run the pure-simulation episode with the same seed
+    realtime: bool = False  # pace frames at camera.frame_rate_hz on the wall clock
+    record_video: bool = False  # write the raw frames to frames.avi (lossless, for replay)
+
+    def __post_init__(self):
+        if self.frames < 0:
+            raise ConfigError(f"hardware.frames: expected >= 0, got {self.frames}")
+        for name in ("width_px", "height_px"):
+            if getattr(self, name) < 16:
+                raise ConfigError(f"hardware.{name}: expected >= 16 px, got {getattr(self, name)}")
+        if self.debris < 0:
+            raise ConfigError(f"hardware.debris: expected >= 0, got {self.debris}")
+        lo, hi = self.speed_band
+        if not 0 <= lo < hi:
+            raise ConfigError(f"hardware.speed_band: expected 0 <= lo < hi, got {self.speed_band}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    """Top level of a ``jaxpush hardware --sim`` config file."""
+
+    experiment: PL.ExperimentSection = PL.ExperimentSection(name="hardware_sim", seeds=1)
+    plant: pl.PlantConfig = pl.PlantConfig(kind="full")
+    camera: cam.CameraConfig = cam.CameraConfig(
+        frame_rate_hz=10.0, pixel_um=0.5, noise_px=0.1, dropout=0.0, latency_frames=0
+    )
+    collect: col.CollectConfig = col.CollectConfig(n_tracks=4, track_duration_s=50.0)
+    model: ModelConfig = ModelConfig(neurons=16)
+    fit: FitConfig = FitConfig(steps=500, speed_floor_um_s=0.1)
+    control: ControlConfig = ControlConfig()
+    trajectory: TrajectoryConfig = TrajectoryConfig(
+        kind="letter", letter="C", height_um=20.0, speed_um_s=0.4, lookahead_um=5.0, hold_s=5.0
+    )
+    hardware: HardwareSection = HardwareSection()
+    loop: LoopConfig = LoopConfig()
+    field: FieldConfig = FieldConfig()
+
+
+class SimRig:
+    """The full plant behind the simulated camera and driver (a handle).
+
+    ``positions(t)`` gives the true centres of the current plant state (what the camera
+    renders); ``on_command(t, u)`` advances the plant one frame period with the field
+    generator's command. ``truth`` records, per frame, the state the frame showed.
+    """
+
+    def __init__(self, plant, params, state0, dt: float, plant_keys, generator):
+        self.plant, self.prepared = plant, jax.jit(plant.prepare)(params)
+        self.state = state0
+        self.dt = jnp.asarray(dt, state0.x_a.dtype)
+        self.keys = plant_keys
+        self.gen = generator
+        self.k = 0
+        self._advance = jax.jit(plant.advance)
+        self.truth_x_a, self.truth_x_u, self.contact, self.u_plant = [], [], [], []
+        # compile and run once before the loop (the loop's watchdog counts wall time)
+        jax.block_until_ready(
+            self._advance(self.prepared, state0, jnp.zeros(2, state0.x_a.dtype), self.dt,
+                          plant_keys[0])
+        )
+
+    def positions(self, t):
+        x_a = np.asarray(self.state.x_a, np.float64)
+        x_u = np.asarray(self.state.x_u, np.float64)
+        self.truth_x_a.append(x_a)
+        self.truth_x_u.append(x_u)
+        return x_a, x_u
+
+    def field_command(self) -> np.ndarray:
+        st = self.gen.state()
+        return st["omega_rad_s"] * np.asarray(st["dir"]) if st["on"] else np.zeros(2)
+
+    def on_command(self, t, u):
+        u_f = self.field_command()
+        key = self.keys[min(self.k, len(self.keys) - 1)]
+        self.state, _ = self._advance(self.prepared, self.state,
+                                      jnp.asarray(u_f, self.state.x_a.dtype), self.dt, key)
+        self.u_plant.append(u_f)
+        self.contact.append(bool(self.state.contact))
+        self.k += 1
+
+
+def planted_model(plant_cfg: pl.PlantConfig, neurons: int = 16, s_range=(1.2, 8.0)):
+    """The plant's quasi-static truth as a decoupled model, and its standoff (µm).
+
+    Least-squares RBF (multiquadric) weights of the diagonals of N_u(s), N_r(s) solved
+    directly from the RPB mobility (``sim.plant.local_gains``) on 200 points of
+    ``s_range``; the standoff is 2a·s*, s* the sign change of N_r,nn on that grid. For
+    fast runs and tests:
+    no data collection, no fitting; the full plant differs from it by the Adler lag and
+    Brownian motion.
+    """
+    from jaxpush import rbf
+
+    params = pl.params_from_config(plant_cfg, jnp.float32)
+    feats = rbf.RBF.init(neurons, *s_range)
+    s = jnp.linspace(*s_range, 200)
+    n_u, n_r = jax.jit(jax.vmap(pl.local_gains, in_axes=(None, 0)))(params, s)
+    targets = np.stack([n_u[:, 0, 0], n_u[:, 1, 1], n_r[:, 0, 0], n_r[:, 1, 1]], 1)
+    phi = np.asarray(jax.vmap(feats)(s), np.float64)
+    W, *_ = np.linalg.lstsq(phi, np.asarray(targets, np.float64), rcond=None)
+    W = jnp.asarray(W.T, jnp.float32)
+    r = plant_cfg.radius_um
+    mdl = model.DecoupledModel(features=feats, W_u=W[:2], W_r=W[2:], r_a=r, r_u=r)
+    # s* where N_r,nn changes sign (sim.plant.standoff), by interpolation on the grid
+    f = np.asarray(n_r[:, 0, 0], np.float64)
+    sg = np.asarray(s, np.float64)
+    i = int(np.flatnonzero(np.sign(f[1:]) != np.sign(f[:-1]))[0])
+    s_star = sg[i] - f[i] * (sg[i + 1] - sg[i]) / (f[i + 1] - f[i])
+    return mdl, float(2 * r * s_star)
+
+
+def _learn(cfg: Config, seed: int, out: Path, progress: bool):
+    """Collect → fit → x_r^avg with the pipeline; saves ``model.eqx`` with the standoff."""
+    (ds, report), = PL.collect_datasets(cfg.plant, cfg.camera, cfg.collect, [seed],
+                                        cfg.experiment.dtype)
+    models, _, etests, _ = PL.fit_models(cfg.model, cfg.fit, [ds], [seed], progress=progress)
+    v = cfg.trajectory.speed_um_s
+    lo, hi = cfg.hardware.speed_band
+    try:
+        x_r_avg = data.relative_distance_avg(ds, (lo * v, hi * v))
+    except data.DataError as e:
+        raise data.DataError(f"x_r^avg: {e} (widen hardware.speed_band)") from e
+    model.save_model(out / "model.eqx", models[0], meta={"x_r_avg_um": x_r_avg})
+    info = {"rows": len(ds), "e_u_test": float(etests[0].e_u), "e_r_test": float(etests[0].e_r),
+            "collect": report.summary()}
+    return models[0], x_r_avg, info
+
+
+def _calibration(cfg: Config, traj, x_a0) -> Calibration:
+    """Pixel (0, 0) at the top-left, image y down (flip_y), the path's box centred."""
+    pts = np.concatenate([traj.x, np.asarray(x_a0)[None]], axis=0)
+    lo, hi = pts.min(0), pts.max(0)
+    s = cfg.camera.pixel_um
+    w, h = cfg.hardware.width_px, cfg.hardware.height_px
+    margin = 2.5 * cfg.plant.radius_um
+    if (hi - lo)[0] + 2 * margin > w * s or (hi - lo)[1] + 2 * margin > h * s:
+        raise ConfigError(
+            f"hardware.width_px/height_px: the trajectory box {np.round(hi - lo, 1).tolist()} "
+            f"µm plus margins does not fit a {w}×{h} px frame at camera.pixel_um = {s}"
+        )
+    mid = 0.5 * (lo + hi)
+    # x_um = offset + s·(px, −py)  ⇒  the frame centre (w/2, h/2) maps to mid
+    off = (float(mid[0] - s * w / 2), float(mid[1] + s * h / 2))
+    return Calibration(um_per_px=s, rotation_rad=0.0, offset_um=off, flip_y=True)
+
+
+def _stats(xs) -> dict:
+    a = np.asarray(xs, float)
+    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99))}
+
+
+def run(cfg: Config, out_dir, frames: int | None = None, progress: bool = True) -> dict:
+    """Run the loop against the simulated rig; write the outputs; return the metrics."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    hw = cfg.hardware
+    files = hardware.check_files(
+        calibration=hw.calibration_file or None,
+        model=hw.model_file or None,
+        model_loader=model.load_model,
+    )
+    C.save(cfg, out / "config.toml")
+    seed = cfg.experiment.seed
+    plant, params, camera = PL.plant_setup(cfg.plant, cfg.camera, cfg.experiment.dtype)
+    dtype = jnp.asarray(camera.frame_rate).dtype
+    dt = float(camera.period)
+
+    learned = None
+    if "model" in files:
+        mdl = files["model"]
+        meta = model.read_header(hw.model_file).get("meta") or {}
+        x_r_avg = cfg.control.x_r_avg_um or float(meta.get("x_r_avg_um", 0.0))
+        if not x_r_avg:
+            raise ConfigError(f"control.x_r_avg_um: is 0 and {hw.model_file} has no "
+                              "meta.x_r_avg_um")
+    else:
+        t0 = time.perf_counter()
+        mdl, x_r_avg, learned = _learn(cfg, seed, out, progress)
+        learned["time_s"] = time.perf_counter() - t0
+    ctrl = control.make_controller(cfg.control, mdl, x_r_avg, dtype=dtype)
+
+    traj = trajectories.from_config(cfg.trajectory, dt)
+    la = cfg.trajectory.lookahead_steps(dt)
+    n = frames or hw.frames or len(traj.t)
+    refs = trajectories.references(traj, la, dtype=dtype)
+    idx = np.minimum(np.arange(n), len(traj.t) - 1)
+    refs = type(refs)(*(x[idx] for x in refs))
+    x_a0, x_u0 = PL.initial_state(traj, x_r_avg)
+    cal = files.get("calibration") or _calibration(cfg, traj, x_a0)
+    hardware.save_calibration(cal, out / "calibration.json")
+
+    keys = jr.split(jr.key(1000 + seed), n)
+    plant_keys = jax.vmap(lambda k: jr.split(k)[1])(keys)
+    prepared = jax.jit(plant.prepare)(params)
+    st0 = plant.init(prepared, jnp.asarray(x_a0, dtype), jnp.asarray(x_u0, dtype))
+    gen = hardware.FieldGenerator(cfg.field)
+    rig = SimRig(plant, params, st0, dt, plant_keys, gen)
+    tick = hardware.make_tick(ctrl, None, refs, backend=hw.backend, t0=0.0)
+    render_cfg = RenderConfig(shape=(hw.height_px, hw.width_px))
+    camera_h = hardware.SimulatedCamera(
+        rig.positions, cal, fps=cfg.camera.frame_rate_hz, render_cfg=render_cfg,
+        bead_radius_um=cfg.plant.radius_um, debris=hw.debris, seed=seed, realtime=hw.realtime,
+        max_frames=n,
+    )
+    driver = hardware.SimulatedDriver(coil_mT_per_A=cfg.field.coil_mT_per_A)
+    loop_cfg = dataclasses.replace(cfg.loop, bead_radius_um=cfg.plant.radius_um)
+    loop = hardware.RealTimeLoop(
+        camera_h, tick, cal, gen, driver, log=out / "log.jsonl", cfg=loop_cfg,
+        on_command=rig.on_command,
+        video_path=out / "frames.avi" if hw.record_video else None,
+        header={"experiment": "hardware_sim", "seed": seed, "backend": hw.backend,
+                "model_file": hw.model_file or str(out / "model.eqx"), "x_r_avg_um": x_r_avg},
+    )
+    t_loop = time.perf_counter()
+    summary = loop.run(max_frames=n)
+    loop_s = time.perf_counter() - t_loop
+
+    x_u = np.asarray(rig.truth_x_u)
+    x_a = np.asarray(rig.truth_x_a)
+    frames_run = len(x_u)
+    r_sum = 2 * cfg.plant.radius_um
+    s_true = np.linalg.norm(x_u - x_a, axis=1) / r_sum
+    if frames_run:  # the state after the last command too
+        s_true = np.append(s_true, float(np.linalg.norm(np.asarray(rig.state.x_u - rig.state.x_a)))
+                           / r_sum)
+    err_path = trajectories.distance_to_path(traj.x, x_u) if frames_run else np.zeros(0)
+    err_time = np.linalg.norm(x_u - np.asarray(refs.x_des)[:frames_run], axis=1)
+    log = hardware.read_log(out / "log.jsonl")
+    det_err = [np.linalg.norm(np.asarray(f["x_u_um"]) - x_u[f["k"]])
+               for f in log.frames if f["x_u_um"] is not None and f["k"] < frames_run]
+    det_err += [np.linalg.norm(np.asarray(f["x_a_um"]) - x_a[f["k"]])
+                for f in log.frames if f["x_a_um"] is not None and f["k"] < frames_run]
+    lat = {k: summary.latency_ms[k] for k in ("detect", "tick", "driver", "total")}
+    metrics = {
+        "frames": summary.frames,
+        "valid_frames": summary.valid_frames,
+        "zeroed_frames": summary.zeroed_frames,
+        "clipped_frames": summary.clipped_frames,
+        "watchdog_events": summary.watchdog_trips
+        + sum(1 for e in log.events if str(e.get("what", "")).startswith("watchdog")),
+        "watchdog_trips": summary.watchdog_trips,
+        "stop_reason": summary.stop_reason,
+        "reasons": summary.reasons,
+        "tracking": {
+            "mean_error_um": float(err_path.mean()) if frames_run else None,
+            "max_error_um": float(err_path.max()) if frames_run else None,
+            "mean_time_error_um": float(err_time.mean()) if frames_run else None,
+            "contact": bool(rig.state.contact),
+            "min_s": float(s_true.min()) if frames_run else None,
+        },
+        "localization_error_um": _stats(det_err) if det_err else None,
+        "latency_ms": lat,
+        "tick": {"backend": hw.backend, "compile_s": tick.compile_s, "errors": tick.errors},
+        "loop_wall_s": loop_s,
+        "x_r_avg_um": x_r_avg,
+        "model": learned,
+    }
+    if hw.compare_rollout and frames_run:
+        sim_cam = cam.params_from_config(
+            dataclasses.replace(cfg.camera, dropout=0.0, latency_frames=0), dtype)
+        res = _rollout(ctrl, plant, prepared, st0, refs, sim_cam, jr.key(1000 + seed))
+        sx_u = np.asarray(res.traj.x_u)
+        sp = trajectories.distance_to_path(traj.x, sx_u)
+        metrics["rollout"] = {
+            "mean_error_um": float(sp.mean()),
+            "max_error_um": float(sp.max()),
+            "contact": bool(res.metrics.contact),
+            "min_s": float(res.metrics.s_min),
+            "noise_px": cfg.camera.noise_px,
+        }
+    write_json(out / "metrics.json", metrics)
+    if frames_run:
+        fig = plots.tracking(traj.x, x_u, x_a, cfg.plant.radius_um, cfg.plant.radius_um,
+                             title=f"hardware loop (sim), mean error "
+                                   f"{metrics['tracking']['mean_error_um']:.2f} µm")
+        plots.save(fig, out / "tracking.png")
+    return metrics
+
+
+@eqx.filter_jit
+def _rollout(ctrl, plant, prepared, st0, refs, camera, key):
+    return ro.rollout(ctrl, ctrl.init(), refs, plant, prepared, st0, camera, key)
+
+
+def cli_hardware(args) -> int:
+    """``jaxpush hardware --sim CONFIG [--out DIR] [--frames N] [--set k=v ...]``.
+
+    Runs the controller tick synchronously on the calling thread
+    (``jax_cpu_enable_async_dispatch = False``; effective when this is the process's first
+    JAX work, as from the command line).
+    """
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    cfg = C.load(args.sim, Config, list(getattr(args, "overrides", []) or []))
+    out = Path(args.out or Path("runs") / "hardware")
+    m = run(cfg, out, frames=getattr(args, "frames", None), progress=True)
+    tr, lat = m["tracking"], m["latency_ms"]
+    print(
+        f"{m['frames']} frames ({m['stop_reason']}): mean error {tr['mean_error_um']:.3f} µm, "
+        f"max {tr['max_error_um']:.3f} µm, contact {tr['contact']}, min s {tr['min_s']:.2f}; "
+        f"tick median {1e3 * lat['tick']['median']:.0f} µs, detect median "
+        f"{lat['detect']['median']:.2f} ms",
+        file=sys.stderr,
+    )
+    print(f"wrote {out}/metrics.json", file=sys.stderr)
+    return 0

@@ -1,0 +1,310 @@
+"""The compiled controller tick of the hardware adapter, and the whole real-time loop on a
+simulated rig (rendered frames of the full plant → detection → tick → field → plant)."""
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _inclass import true_model, x_r_avg  # noqa: E402
+
+from jaxpush import control, hardware  # noqa: E402
+from jaxpush._types import Observation, Reference  # noqa: E402
+from jaxpush.qp import polygon_error_bound, solve_disk_halfplane  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# --------------------------------------------------------------------------- the tick
+
+
+@pytest.fixture(scope="module")
+def ctrl():
+    return control.make_controller(control.ControlConfig(), true_model(16), x_r_avg())
+
+
+@pytest.fixture(scope="module")
+def exact_tick(ctrl):
+    """One compiled tick shared by the tests (references, dt, t0 and state are host-side)."""
+    return hardware.make_tick(ctrl, None, _inputs()[3])
+
+
+_STEP = jax.jit(control.step)
+
+
+def _inputs(T=40, seed=0):
+    """A random walk of both bodies around the standoff, with lost frames (None)."""
+    rng = np.random.default_rng(seed)
+    x_a = np.cumsum(rng.normal(0, 0.4, (T, 2)), 0)
+    x_u = x_a + np.array([15.0, 1.0]) + np.cumsum(rng.normal(0, 0.3, (T, 2)), 0)
+    valid = rng.uniform(size=T) > 0.15
+    valid[0] = True
+    xd = np.stack([np.linspace(20, 40, T), np.linspace(0, 6, T)], 1)
+    refs = Reference(jnp.asarray(xd, jnp.float32), jnp.zeros((T, 2), jnp.float32))
+    return x_a, x_u, valid, refs
+
+
+def _reference_run(ctrl, x_a, x_u, valid, refs, dt=0.1):
+    """control.step in a loop, fed what the tick promises: last valid positions when lost."""
+    step = _STEP
+    st = ctrl.init()
+    last_a = last_u = np.zeros(2)
+    us, states = [], []
+    for k in range(len(x_a)):
+        if valid[k]:
+            last_a, last_u = x_a[k], x_u[k]
+        obs = Observation(jnp.float32(dt * k), jnp.asarray(last_a, jnp.float32),
+                          jnp.asarray(last_u, jnp.float32), jnp.asarray(bool(valid[k])))
+        u, st, _ = step(ctrl, st, obs, Reference(refs.x_des[k], refs.v_des[k]))
+        us.append(np.asarray(u))
+        states.append(st)
+    return np.array(us), states
+
+
+def test_tick_equals_control_step_over_a_sequence(ctrl, exact_tick):
+    x_a, x_u, valid, refs = _inputs()
+    u_ref, states = _reference_run(ctrl, x_a, x_u, valid, refs)
+    # the tick gets wall-clock times: it must subtract its t0 in float64
+    tick = exact_tick
+    tick.set_references(refs)
+    tick.reset()
+    t_wall = 1.0e5
+    for k in range(len(x_a)):
+        u, info = tick(t_wall + 0.1 * k, x_a[k] if valid[k] else None, x_u[k], bool(valid[k]))
+        assert u.shape == (2,) and u.dtype == np.float64
+        # Same XLA ops on the same float32 inputs: equal up to a few ulps of u_max.
+        np.testing.assert_allclose(u, u_ref[k], rtol=0, atol=1e-5)
+        assert info["valid"] == float(valid[k]) and info["k"] == k
+        if not valid[k]:
+            assert np.all(u == 0.0)
+    st = tick.state
+    np.testing.assert_allclose(st.W_u, states[-1].W_u, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(st.prev_x_r, states[-1].prev_x_r, rtol=0, atol=1e-4)
+    assert tick.errors == 0 and tick.k == len(x_a)
+    # reset() restarts the same sequence
+    tick.reset()
+    u0, _ = tick(7.0, x_a[0], x_u[0], True)
+    np.testing.assert_allclose(u0, u_ref[0], atol=1e-5)
+
+
+def test_tick_references_by_time_constant_and_callable(exact_tick):
+    x_a, x_u, valid, refs = _inputs(T=10)
+    tick = exact_tick
+    tick.set_references(refs, dt=0.1, t0=0.0)
+    tick.reset()
+    _, info = tick(0.52, x_a[0], x_u[0], True)  # round(5.2) = 5
+    assert info["k"] == 5.0
+    _, info = tick(99.0, x_a[1], x_u[1], True)  # held at the last sample
+    assert info["k"] == 9.0
+    tick.set_references(Reference(refs.x_des[3], refs.v_des[3]))
+    tick.reset()
+    u, info = tick(0.0, x_a[0], x_u[0], True)
+    np.testing.assert_allclose(info["dx_u"], x_u[0] - np.asarray(refs.x_des[3]), atol=1e-4)
+    seen = []
+    tick.set_references(lambda t, k: (seen.append((t, k)) or (np.array([1.0, 2.0]), np.zeros(2))))
+    tick.reset()
+    tick(5.0, x_a[0], x_u[0], True)
+    _, info = tick(5.25, x_a[1], x_u[1], True)
+    assert seen == [(0.0, 0), (0.25, 1)]
+    np.testing.assert_allclose(info["dx_u"], x_u[1] - np.array([1.0, 2.0]), atol=1e-4)
+
+
+def test_tick_never_raises_on_bad_input(exact_tick):
+    _, _, _, refs = _inputs(T=5)
+    tick = exact_tick
+    tick.set_references(refs)
+    tick.reset()
+    good = (np.array([0.0, 0.0]), np.array([15.0, 1.0]))
+    u, _ = tick(0.0, *good, True)
+    assert np.linalg.norm(u) > 0
+    for x_a, x_u, valid in [
+        (None, good[1], True),
+        (np.array([np.nan, 0.0]), good[1], True),
+        (np.zeros(3), good[1], True),
+        ("garbage", good[1], True),
+        (good[0], good[1], False),
+    ]:
+        u, info = tick(0.1, x_a, x_u, valid)
+        assert np.all(u == 0.0) and info["valid"] == 0.0 and info["adapted"] == 0.0
+    u, info = tick(float("nan"), *good, True)  # a broken clock: invalid, not an error
+    assert np.all(u == 0.0)
+    assert tick.errors == 0
+    tick.set_references(lambda t, k: 1 / 0)  # a failing reference callable: u = 0, counted
+    u, info = tick(0.2, *good, True)
+    assert np.all(u == 0.0) and info == {"tick_error": 1.0} and tick.errors == 1
+    assert "ZeroDivisionError" in tick.last_error
+
+
+@jax.jit
+def _pieces(c, st, obs, ref):
+    (H, cc, a, b), mid = hardware._aqp_problem(c, st, obs, ref)
+    u, qi = solve_disk_halfplane(H, cc, c.u_max, a, b)
+    return hardware._aqp_finish(c, st, obs, mid, u, qi.active, qi.feasible)
+
+
+def test_aqp_pieces_mirror_the_controller(ctrl):
+    """problem → exact QP → finish is control.step: guards the proxsuite backend's split
+    (which mirrors control.AdaptiveQP.__call__) against changes of the controller."""
+    x_a, x_u, valid, refs = _inputs(T=12)
+    pieces = _pieces
+
+    st = ctrl.init()
+    for k in range(12):
+        obs = Observation(jnp.float32(0.1 * k), jnp.asarray(x_a[k], jnp.float32),
+                          jnp.asarray(x_u[k], jnp.float32), jnp.asarray(True))
+        ref = Reference(refs.x_des[k], refs.v_des[k])
+        u1, s1, i1 = _STEP(ctrl, st, obs, ref)
+        u2, s2, i2 = pieces(ctrl, st, obs, ref)
+        for a, b in zip(jax.tree_util.tree_leaves((u1, s1, i1)),
+                        jax.tree_util.tree_leaves((u2, s2, i2)), strict=True):
+            np.testing.assert_allclose(np.asarray(a, float), np.asarray(b, float),
+                                       rtol=1e-5, atol=1e-5)
+        st = s1
+
+
+def test_proxsuite_tick_matches_exact_within_the_polygon_bound(ctrl, exact_tick):
+    """Per step from identical states: ‖u_P − u*‖ ≤ √(2·bound/λ_min(H)) (qp.polygon_error_bound)
+    plus proxsuite's tolerance; the rest of the step (state, diagnostics) is the same code."""
+    x_a, x_u, valid, refs = _inputs(T=25, seed=3)
+    _, states = _reference_run(ctrl, x_a, x_u, valid, refs)
+    prox = hardware.make_tick(ctrl, None, refs, backend="proxsuite", t0=0.0)
+    exact = exact_tick
+    exact.set_references(refs, t0=0.0)
+    st = ctrl.init()
+    for k in range(25):
+        prox.reset(st)
+        exact.reset(st)
+        prox.k = exact.k = k
+        pa = x_a[k] if valid[k] else None
+        u_p, i_p = prox(0.1 * k, pa, x_u[k], bool(valid[k]))
+        u_e, _ = exact(0.1 * k, pa, x_u[k], bool(valid[k]))
+        if valid[k]:
+            H, c, a, b = _qp_data(ctrl, st, x_a[k], x_u[k], refs, k)
+            lam_min = float(np.linalg.eigvalsh(H)[0])
+            bound = polygon_error_bound(H, c, float(ctrl.u_max), 64)
+            tol = math.sqrt(2 * bound / lam_min) + 1e-3 if lam_min > 1e-9 else 0.05
+            assert np.linalg.norm(u_p - u_e) <= tol, (k, u_p, u_e, tol)
+            assert np.linalg.norm(u_p) <= float(ctrl.u_max) * (1 + 1e-6)
+            assert i_p["qp_iterations"] >= 1
+        else:
+            assert np.all(u_p == 0) and np.all(u_e == 0)
+        st = states[k]
+    assert prox.errors == 0
+    with pytest.raises(ValueError, match="AdaptiveQP"):
+        p_ctrl = control.make_controller(control.ControlConfig(kind="p"), true_model(16),
+                                         x_r_avg())
+        hardware.make_tick(p_ctrl, None, refs, backend="proxsuite")
+
+
+def _qp_data(ctrl, st, x_a, x_u, refs, k):
+    obs = Observation(jnp.float32(0.1 * k), jnp.asarray(x_a, jnp.float32),
+                      jnp.asarray(x_u, jnp.float32), jnp.asarray(True))
+    (H, c, a, b), _ = hardware._aqp_problem(ctrl, st, obs, Reference(refs.x_des[k],
+                                                                     refs.v_des[k]))
+    return np.asarray(H, float), np.asarray(c, float), np.asarray(a, float), float(b)
+
+
+def test_every_controller_kind_compiles_to_a_tick():
+    m = true_model(16)
+    for kind in ("p", "feedback_linearization"):
+        c = control.make_controller(control.ControlConfig(kind=kind), m, x_r_avg())
+        x_a, x_u, valid, refs = _inputs(T=6)
+        u_ref, _ = _reference_run(c, x_a, x_u, valid, refs)
+        tick = hardware.make_tick(c, None, refs, t0=0.0)
+        for k in range(6):
+            u, _ = tick(0.1 * k, x_a[k] if valid[k] else None, x_u[k], bool(valid[k]))
+            np.testing.assert_allclose(u, u_ref[k], atol=1e-5)
+
+
+# --------------------------------------------------------------------------- the loop
+
+FRAMES = 150
+
+
+@pytest.fixture(scope="module")
+def sim_run(tmp_path_factory):
+    """One run of ``jaxpush hardware --sim`` on a planted model file (no collect/fit)."""
+    from experiments import hardware_sim as HS
+    from jaxpush import model
+    from jaxpush.sim import plant as pl
+
+    tmp = tmp_path_factory.mktemp("hw")
+    mdl, standoff = HS.planted_model(pl.PlantConfig(kind="full"))
+    model.save_model(tmp / "planted.eqx", mdl, meta={"x_r_avg_um": standoff})
+    args = argparse.Namespace(
+        sim=str(ROOT / "configs" / "hardware_sim.toml"), out=str(tmp / "out"), frames=FRAMES,
+        overrides=[f"hardware.model_file={tmp / 'planted.eqx'}", "hardware.debris=3"],
+    )
+    assert HS.cli_hardware(args) == 0
+    return tmp / "out", json.loads((tmp / "out" / "metrics.json").read_text())
+
+
+def test_loop_tracks_through_rendered_frames(sim_run):
+    out, m = sim_run
+    for name in ("log.jsonl", "metrics.json", "config.toml", "calibration.json",
+                 "tracking.png"):
+        assert (out / name).is_file(), name
+    assert m["frames"] == FRAMES and m["valid_frames"] == FRAMES
+    assert m["stop_reason"] == "max_frames" and m["zeroed_frames"] == 0
+    assert m["watchdog_events"] == 0 and m["tick"]["errors"] == 0
+    tr = m["tracking"]
+    assert tr["contact"] is False and tr["min_s"] > 1.0
+    for stage in ("detect", "tick", "driver"):
+        assert m["latency_ms"][stage]["median"] > 0
+    # Rendered-frame localization is sub-pixel (0.5 µm/px).
+    assert m["localization_error_um"]["p99"] < 0.25
+
+
+def test_loop_error_is_close_to_the_pure_simulation(sim_run):
+    """Same plant, controller, Brownian increments (same keys) and frames; only the
+    observations differ: rendered-frame localization (δ_r, measured p99 in metrics) against
+    the camera model's Gaussian noise (σ = 0.1 px · 0.5 µm/px = 0.05 µm per axis, |·| ≤
+    3σ√2 ≈ 0.21 µm). The controller is a proportional loop (α = 1/s): an observation
+    error δ moves the ideal velocity by αδ, i.e. the tracked position by at most δ over
+    the loop's time constant. So the mean path errors differ by at most δ_r + 0.21 µm;
+    the max (a single sample) by at most twice that."""
+    _, m = sim_run
+    hw, sim = m["tracking"], m["rollout"]
+    delta = m["localization_error_um"]["p99"] + 3 * 0.05 * math.sqrt(2)
+    assert sim["contact"] is False
+    assert abs(hw["mean_error_um"] - sim["mean_error_um"]) <= delta
+    assert abs(hw["max_error_um"] - sim["max_error_um"]) <= 2 * delta
+    assert abs(hw["min_s"] - sim["min_s"]) <= 2 * delta / 10.0  # s is ‖x_r‖ / (2a), 2a = 10 µm
+
+
+def test_loop_log_converts_to_a_dataset(sim_run):
+    out, m = sim_run
+    ds, report = hardware.log_to_dataset(out / "log.jsonl")
+    assert report.kept == len(ds) == FRAMES - 1
+    a = hardware.log_to_arrays(out / "log.jsonl")
+    np.testing.assert_allclose(np.asarray(ds.u), a["u"][:-1], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.diff(a["t"]), 0.1, rtol=1e-9)
+    # velocities from rendered detections: within 2·(localization error)/dt of each other's
+    # finite differences, and u is the command the field generator was set to
+    log = hardware.read_log(out / "log.jsonl")
+    u_tick = np.array([f["u_tick"] for f in log.frames])
+    np.testing.assert_allclose(a["u"], u_tick, atol=1e-12)  # nothing clipped or zeroed
+    speed = np.linalg.norm(np.asarray(ds.v_u), axis=1)
+    assert np.all(np.isfinite(speed)) and np.median(speed) < 5.0  # µm/s: ≈ robot speed
+
+
+def test_startup_refuses_missing_or_malformed_files(tmp_path):
+    from experiments import hardware_sim as HS
+
+    bad = tmp_path / "cal.json"
+    bad.write_text("{not json")
+    args = argparse.Namespace(
+        sim=str(ROOT / "configs" / "hardware_sim.toml"), out=str(tmp_path / "o"), frames=5,
+        overrides=[f"hardware.calibration_file={bad}",
+                   f"hardware.model_file={tmp_path / 'missing.eqx'}"],
+    )
+    with pytest.raises(hardware.StartupError) as e:
+        HS.cli_hardware(args)
+    assert str(bad) in str(e.value) and "missing.eqx" in str(e.value)
+    assert not (tmp_path / "o" / "log.jsonl").exists()
