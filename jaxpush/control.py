@@ -247,11 +247,17 @@ class AdaptiveQP(eqx.Module):
         st = _zero_state(self.model.W_u.shape[1], self.model.W_u.dtype)
         return st._replace(W_u=self.model.W_u, W_r=self.model.W_r)
 
-    def __call__(self, state: ControlState, obs: Observation, ref: Reference):
+    def qp_problem(self, state: ControlState, obs: Observation, ref: Reference):
+        """The step up to its QP: ``((H, c, a, b), mid)``.
+
+        Measures the prediction error of the last command, updates Ŵ (paper eq. online
+        update), computes task errors and ideal velocities and the QP data (paper eq.
+        optimal). ``mid`` carries what :meth:`finish` needs; splitting here lets the
+        hardware adapter solve the QP outside JAX (proxsuite backend).
+        """
         model = adapt.apply(self.model, adapt.AdaptState(state.W_u, state.W_r))
         x_r = obs.x_u - obs.x_a
         ok, dts, e_u, e_r = _measure(state, obs, x_r, model)
-
         # paper eq. (online update), with the regressor of the period just measured
         tau1 = jnp.where((self.antiwindup > 0) & state.prev_saturated, 0.0, self.tau1)
         new = adapt.update(
@@ -270,17 +276,21 @@ class AdaptiveQP(eqx.Module):
         g_u, g_r = model.gains(x_r)
         s = geometry.normalized_distance(x_r, model.r_a, model.r_u)
         # paper eq. (optimal) in standard form ½uᵀHu + cᵀu, disk ∩ half-plane
-        H, c, a, b = controller_qp(g_u, g_r, vu_ide, vr_ide, self.lam, x_r, s, self.s_min,
-                                   self.s_max)
-        u, qinfo = solve_disk_halfplane(H, c, self.u_max, a, b)
+        qp = controller_qp(g_u, g_r, vu_ide, vr_ide, self.lam, x_r, s, self.s_min, self.s_max)
+        mid = (W_u, W_r, x_r, dx_u, dx_r, g_u, g_r, s, e_u, e_r, do_adapt)
+        return qp, mid
+
+    def finish(self, state: ControlState, obs: Observation, mid, u: Vec2, active, feasible):
+        """The step after its QP: ``(u, state, info)`` for the QP solution u."""
+        W_u, W_r, x_r, dx_u, dx_r, g_u, g_r, s, e_u, e_r, do_adapt = mid
+        u = jnp.where(obs.valid, u, 0.0)
         too_close = s <= self.s_min
         too_far = s >= self.s_max
-        u = jnp.where(obs.valid, u, 0.0)
         info = ControlInfo(
             s=s,
-            active=jnp.asarray(qinfo.active, jnp.int32),
+            active=jnp.asarray(active, jnp.int32),
             constraint=jnp.where(too_close, -1, jnp.where(too_far, 1, 0)).astype(jnp.int32),
-            feasible=jnp.asarray(qinfo.feasible),
+            feasible=jnp.asarray(feasible),
             xdot_u_pred=g_u @ u,
             xdot_r_pred=g_r @ u,
             e_u=e_u,
@@ -289,8 +299,13 @@ class AdaptiveQP(eqx.Module):
             valid=jnp.asarray(obs.valid),
             adapted=do_adapt,
         )
-        saturated = qinfo.active >= 2
+        saturated = info.active >= 2
         return u, _next_state(state, obs, x_r, u, dx_u, dx_r, W_u, W_r, saturated), info
+
+    def __call__(self, state: ControlState, obs: Observation, ref: Reference):
+        (H, c, a, b), mid = self.qp_problem(state, obs, ref)
+        u, qinfo = solve_disk_halfplane(H, c, self.u_max, a, b)
+        return self.finish(state, obs, mid, u, qinfo.active, qinfo.feasible)
 
 
 def _model_free_info(obs, x_r, s, u, dx_u) -> ControlInfo:

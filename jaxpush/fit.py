@@ -154,10 +154,19 @@ class _Rows(NamedTuple):
     v_u: Float[Array, "n 2"]
     v_r: Float[Array, "n 2"]
     u: Float[Array, "n 2"]
+    w: Float[Array, " n"]  # 1 for a data row, 0 for padding (fit_many pads to a common n)
 
 
-def _rows(ds: Dataset) -> _Rows:
-    return _Rows(ds.x_r, ds.v_u, ds.v_r, ds.u)
+def _rows(ds: Dataset, n: int | None = None) -> _Rows:
+    """The rows of ``ds``, padded to ``n`` with zero-weight copies of row 0."""
+    k = len(ds)
+    n = k if n is None else n
+    w = jnp.ones((k,), ds.x_r.dtype)
+    if n == k:
+        return _Rows(ds.x_r, ds.v_u, ds.v_r, ds.u, w)
+    idx = jnp.concatenate([jnp.arange(k), jnp.zeros((n - k,), int)])
+    return _Rows(*(a[idx] for a in (ds.x_r, ds.v_u, ds.v_r, ds.u)),
+                 jnp.concatenate([w, jnp.zeros((n - k,), w.dtype)]))
 
 
 def loss_normalizers(train: Dataset) -> Float[Array, "2"]:
@@ -265,7 +274,9 @@ _TRACES: collections.Counter = collections.Counter()
 
 
 def _objective(params, frozen, data: _Rows, c) -> Scalar:
-    return loss(eqx.combine(params, frozen), data, c)
+    """L over the weighted rows (padding rows have w = 0); equals :func:`loss` unpadded."""
+    eu, er = _sq_errors(eqx.combine(params, frozen), data)
+    return 0.5 * (jnp.sum(data.w * eu) / c[0] + jnp.sum(data.w * er) / c[1]) / jnp.sum(data.w)
 
 
 def _run_chunk(state: _State, frozen, problem: _Problem, hp: _Static):
@@ -311,9 +322,12 @@ def _chunk_one(state, frozen, problem, hp):
 
 
 @eqx.filter_jit
-def _chunk_many(state, frozen, problem, hp):
+def _chunk_many(state, frozen, problem, hp, shared: bool):
     _TRACES["many"] += 1
-    return jax.vmap(lambda st, fz: _run_chunk(st, fz, problem, hp))(state, frozen)
+    axis = None if shared else 0
+    return jax.vmap(lambda st, fz, pb: _run_chunk(st, fz, pb, hp), in_axes=(0, 0, axis))(
+        state, frozen, problem
+    )
 
 
 # ---------------------------------------------------------------------------- drivers
@@ -404,17 +418,21 @@ def _stack(trees):
     return jtu.tree_map(lambda *xs: jnp.stack(xs), *trees)
 
 
-def _problem(train: Dataset, test: Dataset | None) -> _Problem:
-    return _Problem(_rows(train), None if test is None else _rows(test), loss_normalizers(train))
+def _problem(train: Dataset, test: Dataset | None, n_train=None, n_test=None) -> _Problem:
+    return _Problem(_rows(train, n_train), None if test is None else _rows(test, n_test),
+                    loss_normalizers(train))
 
 
-def _drive(state, frozen, problem, hp: _Static, batched: bool, progress: ProgressFn | None):
+def _drive(state, frozen, problem, hp: _Static, batched: bool, progress: ProgressFn | None,
+           shared: bool = True):
     """Host loop over chunks; returns the final state and per-chunk outputs (host arrays)."""
     n_chunks = -(-hp.steps // hp.chunk)
     losses, tests = [], []
-    chunk = _chunk_many if batched else _chunk_one
     for _ in range(n_chunks):
-        state, lo, te = chunk(state, frozen, problem, hp)
+        if batched:
+            state, lo, te = _chunk_many(state, frozen, problem, hp, shared)
+        else:
+            state, lo, te = _chunk_one(state, frozen, problem, hp)
         lo, te = np.asarray(lo), np.asarray(te)
         losses.append(lo)
         tests.append(te)
@@ -488,8 +506,8 @@ def fit(
 
 def fit_many(
     models: Sequence[AbstractModel],
-    train: Dataset,
-    test: Dataset | None = None,
+    train: Dataset | Sequence[Dataset],
+    test: Dataset | Sequence[Dataset] | None = None,
     cfg: FitConfig | Sequence[FitConfig] = FitConfig(),
     progress: bool | ProgressFn | None = False,
     batch: Literal["auto", "vmap", "loop"] = "auto",
@@ -506,9 +524,16 @@ def fit_many(
     batched dot products measured 2–3× slower than the loop at p = 64), and "vmap" on
     accelerators.
 
+    Per-model data (e.g. one data set per seed): pass ``train`` (and ``test``) as
+    sequences with one Dataset per model. Inside a group the rows are padded to the
+    group's largest set with zero-weight rows, so members with different row counts
+    still share one compiled program; the objective and its normalizers c_k use the real
+    rows only, so each result equals the fit of that model on its own data.
+
     Args:
       models: initialized models.
-      train, test: as for :func:`fit` (shared by all models).
+      train, test: as for :func:`fit` (shared by all models), or one per model (``test``
+        then None or a sequence of the same length).
       cfg: one FitConfig for all models or one per model.
       progress: as for :func:`fit`.
       batch: "auto", "vmap" or "loop".
@@ -527,11 +552,28 @@ def fit_many(
         batch = "loop" if jax.default_backend() == "cpu" else "vmap"
     if batch not in ("vmap", "loop"):
         raise ValueError(f"fit_many: batch expected 'auto', 'vmap' or 'loop', got {batch!r}")
-    for m, c in zip(models, cfgs, strict=True):
-        _check_data(m, train, "train", c)
-        if test is not None:
-            _check_data(m, test, "test", c)
-    problem = _problem(train, test)
+    shared = isinstance(train, Dataset)
+    if shared:
+        if not (test is None or isinstance(test, Dataset)):
+            raise ValueError("fit_many: a shared train Dataset needs a shared test Dataset or None")
+        trains, tests_ = [train] * len(models), [test] * len(models)
+    else:
+        trains = list(train)
+        tests_ = [None] * len(models) if test is None else list(test)
+        if len(trains) != len(models) or len(tests_) != len(models):
+            raise ValueError(
+                f"fit_many: got {len(trains)} train and {len(tests_)} test sets for "
+                f"{len(models)} models"
+            )
+        if any(isinstance(t, Dataset) for t in tests_) and any(t is None for t in tests_):
+            raise ValueError("fit_many: give a test set for every model or for none")
+    has_test = tests_[0] is not None
+    for i, (m, c) in enumerate(zip(models, cfgs, strict=True)):
+        sfx = "" if shared else f"[{i}]"
+        _check_data(m, trains[i], f"train{sfx}", c)
+        if has_test:
+            _check_data(m, tests_[i], f"test{sfx}", c)
+    shared_problem = _problem(train, test) if shared else None
     groups: dict = {}
     for i, (m, c) in enumerate(zip(models, cfgs, strict=True)):
         groups.setdefault(_group_key(m, c), []).append(i)
@@ -541,28 +583,33 @@ def fit_many(
     for g, idx in enumerate(groups.values()):
         if isinstance(bar, _TextBar):
             bar.label = f"fit_many group {g + 1}/{len(groups)} ({len(idx)} models)"
+        n_tr = max(len(trains[i]) for i in idx)
+        n_te = max(len(tests_[i]) for i in idx) if has_test else None
+
+        def problem_of(i, n_tr=n_tr, n_te=n_te):
+            if shared:
+                return shared_problem
+            return _problem(trains[i], tests_[i], n_tr, n_te)
+
         if batch == "loop":
             for i in idx:
                 t0 = time.perf_counter()
                 state, frozen = _init_state(models[i], cfgs[i])
-                state, losses, tests = _drive(state, frozen, problem, _static(cfgs[i]), False, bar)
+                state, losses, tests = _drive(
+                    state, frozen, problem_of(i), _static(cfgs[i]), False, bar
+                )
                 jax.block_until_ready(state)
                 out_models[i], out_hist[i] = _finish(
-                    state,
-                    frozen,
-                    losses,
-                    tests,
-                    test is not None,
-                    cfgs[i],
-                    time.perf_counter() - t0,
+                    state, frozen, losses, tests, has_test, cfgs[i], time.perf_counter() - t0
                 )
             continue
         t0 = time.perf_counter()
         inits = [_init_state(models[i], cfgs[i]) for i in idx]
         state = _stack([s for s, _ in inits])
         frozen = _stack([f for _, f in inits])
+        problem = shared_problem if shared else _stack([problem_of(i) for i in idx])
         hp = _static(cfgs[idx[0]])
-        state, losses, tests = _drive(state, frozen, problem, hp, True, bar)
+        state, losses, tests = _drive(state, frozen, problem, hp, True, bar, shared=shared)
         jax.block_until_ready(state)
         seconds = time.perf_counter() - t0
         for j, i in enumerate(idx):
@@ -572,7 +619,7 @@ def fit_many(
                 one(frozen),
                 [lo[j] for lo in losses],
                 [te[j] for te in tests],
-                test is not None,
+                has_test,
                 cfgs[i],
                 seconds,
             )

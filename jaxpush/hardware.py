@@ -89,10 +89,10 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from jaxpush import adapt, control, geometry
+from jaxpush import control
 from jaxpush._types import Observation, Reference
 from jaxpush.config import ConfigError
-from jaxpush.qp import ProxsuiteDiskQP, controller_qp
+from jaxpush.qp import ProxsuiteDiskQP
 from jaxpush.vision import (
     Calibration,
     CalibrationError,
@@ -1703,60 +1703,6 @@ def _flat_info(info, dtype):
     return [jnp.ravel(jnp.asarray(v)).astype(dtype) for v in info]
 
 
-def _aqp_problem(ctrl, state, obs, ref):
-    """AdaptiveQP's step up to its QP: (H, c, a, b) and what :func:`_aqp_finish` needs.
-
-    Mirrors ``control.AdaptiveQP.__call__`` line by line (tests/test_hardware_sim.py
-    checks ``_aqp_problem`` → ``solve_disk_halfplane`` → ``_aqp_finish`` against
-    ``control.step``), so that a QP solved outside JAX can be put in the middle.
-    """
-    model = adapt.apply(ctrl.model, adapt.AdaptState(state.W_u, state.W_r))
-    x_r = obs.x_u - obs.x_a
-    ok, dts, e_u, e_r = control._measure(state, obs, x_r, model)
-    tau1 = jnp.where((ctrl.antiwindup > 0) & state.prev_saturated, 0.0, ctrl.tau1)
-    new = adapt.update(
-        adapt.AdaptState(state.W_u, state.W_r), model, state.prev_x_r, state.prev_u,
-        state.prev_dx_u, state.prev_dx_r, e_u, e_r, dts, tau1, ctrl.tau2, ctrl.lam,
-        ctrl.w_bound, ctrl.normalize > 0,
-    )
-    do_adapt = ok & (ctrl.adapt > 0)
-    W_u = jnp.where(do_adapt, new.W_u, state.W_u)
-    W_r = jnp.where(do_adapt, new.W_r, state.W_r)
-    model = adapt.apply(model, adapt.AdaptState(W_u, W_r))
-    dx_u, dx_r, vu_ide, vr_ide = control.ideal_velocities(
-        obs.x_u, x_r, ref.x_des, ctrl.x_r_avg, ctrl.alpha
-    )
-    g_u, g_r = model.gains(x_r)
-    s = geometry.normalized_distance(x_r, model.r_a, model.r_u)
-    H, c, a, b = controller_qp(g_u, g_r, vu_ide, vr_ide, ctrl.lam, x_r, s, ctrl.s_min,
-                               ctrl.s_max)
-    mid = (W_u, W_r, x_r, dx_u, dx_r, g_u, g_r, s, e_u, e_r, do_adapt)
-    return (H, c, a, b), mid
-
-
-def _aqp_finish(ctrl, state, obs, mid, u, active, feasible):
-    """AdaptiveQP's step after its QP: (u, state, ControlInfo), as in ``control``."""
-    W_u, W_r, x_r, dx_u, dx_r, g_u, g_r, s, e_u, e_r, do_adapt = mid
-    u = jnp.where(obs.valid, u, 0.0)
-    too_close = s <= ctrl.s_min
-    too_far = s >= ctrl.s_max
-    info = control.ControlInfo(
-        s=s,
-        active=jnp.asarray(active, jnp.int32),
-        constraint=jnp.where(too_close, -1, jnp.where(too_far, 1, 0)).astype(jnp.int32),
-        feasible=jnp.asarray(feasible),
-        xdot_u_pred=g_u @ u,
-        xdot_r_pred=g_r @ u,
-        e_u=e_u,
-        e_r=e_r,
-        dx_u=dx_u,
-        valid=jnp.asarray(obs.valid),
-        adapted=do_adapt,
-    )
-    saturated = info.active >= 2
-    return u, control._next_state(state, obs, x_r, u, dx_u, dx_r, W_u, W_r, saturated), info
-
-
 _N_IN = 10  # t, x_a (2), x_u (2), valid, x_des (2), v_des (2)
 
 
@@ -1927,17 +1873,19 @@ class ControllerTick:
         return self._carry_of(u, state, info)
 
     def _pre_mid(self, pvec, carry, inp):
-        return _aqp_problem(*self._unpack(pvec, carry, inp))[1]
+        ctrl, state, obs, ref = self._unpack(pvec, carry, inp)
+        return ctrl.qp_problem(state, obs, ref)[1]
 
     def _pre_fn(self, pvec, carry, inp):
-        (H, c, a, b), mid = _aqp_problem(*self._unpack(pvec, carry, inp))
+        ctrl, state, obs, ref = self._unpack(pvec, carry, inp)
+        (H, c, a, b), mid = ctrl.qp_problem(state, obs, ref)
         head = [jnp.ravel(H), c, a, jnp.reshape(b, (1,))]
         return jnp.concatenate([x.astype(self.dtype) for x in head] + [self._mid.pack(mid)])
 
     def _post_fn(self, pvec, carry, inp, pre, qp):
         ctrl, state, obs, _ = self._unpack(pvec, carry, inp)
         mid = jtu.tree_unflatten(self._mid_def, self._mid.unpack(pre[9:]))
-        u, state, info = _aqp_finish(ctrl, state, obs, mid, qp[0:2], qp[2].astype(jnp.int32),
+        u, state, info = ctrl.finish(state, obs, mid, qp[0:2], qp[2].astype(jnp.int32),
                                      qp[3] > 0.5)
         return self._carry_of(u, state, info)
 

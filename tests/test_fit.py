@@ -181,6 +181,29 @@ def test_fit_many_vmap_equals_loop_of_fits(small):
     assert ms[2].features.activation == "gaussian"
 
 
+def test_fit_many_per_model_data_equals_separate_fits(small):
+    # one data set per model, of different sizes: padded rows must not change anything
+    true = true_model()
+    sets = [D.split(planted_data(true, n, seed=10 + n), 0.25, by="time", seed=0, n_blocks=4)
+            for n in (120, 97, 64)]
+    models = [M.build_model(M.ModelConfig(neurons=7), tr, jr.key(i))
+              for i, (tr, _) in enumerate(sets)]
+    cfg = F.FitConfig(steps=40, chunk=20)
+    singles = [F.fit(m, tr, te, cfg) for m, (tr, te) in zip(models, sets, strict=True)]
+    for batch in ("vmap", "loop"):
+        before = F._TRACES["one"]
+        ms, hs = F.fit_many(models, [tr for tr, _ in sets], [te for _, te in sets], cfg,
+                            batch=batch)
+        if batch == "loop":
+            assert F._TRACES["one"] <= before + 1  # one program for the group, not per size
+        for (m1, h1), m2, h2 in zip(singles, ms, hs, strict=True):
+            _leaves_close(m1, m2, rtol=1e-4, atol=1e-6)
+            np.testing.assert_allclose(h1.train_loss, h2.train_loss, rtol=1e-4)
+            np.testing.assert_allclose(h1.test_loss, h2.test_loss, rtol=1e-4)
+    with pytest.raises(ValueError, match="2 train"):
+        F.fit_many(models, [tr for tr, _ in sets[:2]], None, cfg)
+
+
 def test_no_retrace_on_second_step_or_second_fit(small):
     cfg = F.FitConfig(steps=30, chunk=10)
     m = M.build_model(M.ModelConfig(neurons=5), small["train"], jr.key(7))  # fresh shape

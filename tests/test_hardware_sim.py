@@ -143,9 +143,9 @@ def test_tick_never_raises_on_bad_input(exact_tick):
 
 @jax.jit
 def _pieces(c, st, obs, ref):
-    (H, cc, a, b), mid = hardware._aqp_problem(c, st, obs, ref)
+    (H, cc, a, b), mid = c.qp_problem(st, obs, ref)
     u, qi = solve_disk_halfplane(H, cc, c.u_max, a, b)
-    return hardware._aqp_finish(c, st, obs, mid, u, qi.active, qi.feasible)
+    return c.finish(st, obs, mid, u, qi.active, qi.feasible)
 
 
 def test_aqp_pieces_mirror_the_controller(ctrl):
@@ -205,7 +205,7 @@ def test_proxsuite_tick_matches_exact_within_the_polygon_bound(ctrl, exact_tick)
 def _qp_data(ctrl, st, x_a, x_u, refs, k):
     obs = Observation(jnp.float32(0.1 * k), jnp.asarray(x_a, jnp.float32),
                       jnp.asarray(x_u, jnp.float32), jnp.asarray(True))
-    (H, c, a, b), _ = hardware._aqp_problem(ctrl, st, obs, Reference(refs.x_des[k],
+    (H, c, a, b), _ = ctrl.qp_problem(st, obs, Reference(refs.x_des[k],
                                                                      refs.v_des[k]))
     return np.asarray(H, float), np.asarray(c, float), np.asarray(a, float), float(b)
 
