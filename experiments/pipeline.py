@@ -88,7 +88,9 @@ def collect_datasets(plant_cfg, camera_cfg, collect_cfg, seeds: Sequence[int], d
     Returns:
       list of (Dataset, CollectReport) in seed order. Seed i owns tracks
       [i·n_tracks, (i+1)·n_tracks) of one ``collect`` call keyed by seeds[0], so the data
-      of a seed depends on the seed list only through its position.
+      of a seed depends on the seed list only through its position. In each report
+      ``n_rows`` and ``s_range`` are the seed's own; the drop counts are totals over the
+      whole call (collect does not split them by track).
     """
     plant, params, camera = plant_setup(plant_cfg, camera_cfg, dtype)
     n = collect_cfg.n_tracks

@@ -1,0 +1,227 @@
+"""Fig. "model error": test error against training-set size for the global, coupled and
+decoupled models (paper §V-A: the decoupled model is the most data-efficient, ≈ 20 %
+error at ~800 training rows).
+
+Per seed (an independent replica): one simulated data set on the full plant through the
+camera, split once into a training pool and a fixed test set (by track or time block).
+The training pool is cut into contiguous time blocks of ``block_rows`` rows (inside a
+track), the blocks are shuffled with the seed, and the training set of size n is the
+first n rows of that order — so the subsets are nested (50 ⊂ 100 ⊂ …) and each keeps
+the temporal correlation of real recordings instead of sampling single rows. Every
+model kind is fitted on every subset and scored on the same test set of its seed.
+Fits of one (kind, size) share one compiled program (``fit.fit_many`` with per-seed
+data). Sizes larger than a seed's pool use the whole pool; table.md states the mean
+size actually used.
+
+Outputs (out_dir): table.md, model_error_e_u.png, model_error_e_r.png.
+"""
+
+import dataclasses
+import time
+from pathlib import Path
+
+import jax.random as jr
+import numpy as np
+
+from experiments import pipeline
+from experiments.common import Progress, fmt, fmt_pm, markdown_table, write_text
+from experiments.table1 import _stat, check_radii, e_tests, failed, simulator_gains
+from jaxpush import data, plots
+from jaxpush import fit as jfit
+from jaxpush import model as jmodel
+from jaxpush.config import ConfigError
+from jaxpush.sim import camera as cam
+from jaxpush.sim import collect as col
+from jaxpush.sim import plant as pl
+
+__all__ = ["Config", "ModelErrorSection", "nested_subsets", "run"]
+
+KINDS = ("global", "coupled", "decoupled")
+
+
+@dataclasses.dataclass(frozen=True)
+class ModelErrorSection:
+    """[model_error] section."""
+
+    sizes: tuple[int, ...] = (50, 100, 200, 400, 800)  # training rows per fit
+    kinds: tuple[str, ...] = KINDS  # model families compared
+    block_rows: int = 10  # rows per contiguous time block of the training pool
+    fail_fraction: float = 0.9  # failed: final L ≥ this × min(initial L, 1), –
+
+    def __post_init__(self):
+        if not self.sizes or any(n < 2 for n in self.sizes):
+            raise ConfigError(f"model_error.sizes: expected sizes >= 2, got {list(self.sizes)}")
+        if list(self.sizes) != sorted(set(self.sizes)):
+            raise ConfigError(
+                f"model_error.sizes: expected strictly increasing, got {list(self.sizes)}"
+            )
+        if not self.kinds or any(k not in KINDS for k in self.kinds):
+            raise ConfigError(
+                f"model_error.kinds: expected a subset of {list(KINDS)}, got {list(self.kinds)}"
+            )
+        if self.block_rows < 1:
+            raise ConfigError(f"model_error.block_rows: expected >= 1, got {self.block_rows}")
+        if not 0.0 < self.fail_fraction <= 1.0:
+            raise ConfigError(
+                f"model_error.fail_fraction: expected in (0, 1], got {self.fail_fraction}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class Config:
+    experiment: pipeline.ExperimentSection = pipeline.ExperimentSection(name="model_error")
+    plant: pl.PlantConfig = pl.PlantConfig(kind="full")
+    camera: cam.CameraConfig = cam.CameraConfig(frame_rate_hz=10.0)
+    collect: col.CollectConfig = col.CollectConfig(n_tracks=12)
+    model: jmodel.ModelConfig = jmodel.ModelConfig()
+    fit: jfit.FitConfig = jfit.FitConfig(speed_floor_um_s=0.1)
+    model_error: ModelErrorSection = ModelErrorSection()
+
+    def __post_init__(self):
+        if self.experiment.name != "model_error":
+            raise ConfigError(
+                f"experiment.name: expected 'model_error', got {self.experiment.name!r}"
+            )
+        check_radii(self.plant, self.model)
+
+
+def nested_subsets(train: data.Dataset, sizes, block_rows: int, seed: int) -> list[np.ndarray]:
+    """Row indices of nested training subsets, one per size (clipped to the pool).
+
+    Blocks are ``block_rows`` consecutive rows of one track (rows in time order), drawn in
+    a random order fixed by ``seed``; subset n is the first n rows of that order.
+    """
+    n = len(train)
+    track = np.zeros(n, int) if train.track is None else np.asarray(train.track)
+    t = np.arange(n, dtype=float) if train.t is None else np.asarray(train.t, float)
+    order = np.lexsort((t, track))
+    blocks = []
+    for tr in np.unique(track[order]):
+        rows = order[track[order] == tr]
+        blocks += [rows[i : i + block_rows] for i in range(0, len(rows), block_rows)]
+    perm = np.random.default_rng(seed).permutation(len(blocks))
+    flat = np.concatenate([blocks[b] for b in perm])
+    return [np.sort(flat[: min(s, n)]) for s in sizes]
+
+
+def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
+    out_dir = Path(out_dir)
+    seeds = cfg.experiment.seed_list
+    mc, fc, ec = cfg.model, cfg.fit, cfg.model_error
+    t0 = time.perf_counter()
+    collected = pipeline.collect_datasets(cfg.plant, cfg.camera, cfg.collect, seeds,
+                                          cfg.experiment.dtype)
+    t_collect = time.perf_counter() - t0
+    splits = [data.split(d, fc.test_fraction, by=fc.split, seed=s, n_blocks=fc.split_blocks)
+              for (d, _), s in zip(collected, seeds, strict=True)]
+    tests = [te for _, te in splits]
+    subsets = [nested_subsets(tr, ec.sizes, ec.block_rows, s)
+               for (tr, _), s in zip(splits, seeds, strict=True)]
+    grid = [(k, j) for k in ec.kinds for j in range(len(ec.sizes))]
+    bar = Progress(len(grid), "model_error fits", progress)
+    t0 = time.perf_counter()
+    rows = []
+    for kind, j in grid:
+        trains = [splits[i][0].subset(subsets[i][j]) for i in range(len(seeds))]
+        kc = dataclasses.replace(mc, kind=kind)
+        models0 = [jmodel.build_model(kc, tr, jr.key(s))
+                   for tr, s in zip(trains, seeds, strict=True)]
+        fitted, hists = jfit.fit_many(models0, trains, tests, fc)
+        es = e_tests(fitted, tests, fc.speed_floor_um_s)
+        fails = [failed(h, ec.fail_fraction) for h in hists]
+        rows.append({
+            "kind": kind,
+            "size": ec.sizes[j],
+            "n_train": [len(tr) for tr in trains],
+            "e_u": _stat([e.e_u for e in es]),
+            "e_r": _stat([e.e_r for e in es]),
+            "failed": fails,
+            "n_failed": int(sum(fails)),
+            "train_loss_final": [float(h.train_loss[-1]) for h in hists],
+            "test_loss_final": [float(h.test_loss[-1]) for h in hists],
+        })
+        bar.update(1, f"{kind} n={ec.sizes[j]}")
+    bar.close()
+    t_fit = time.perf_counter() - t0
+    truth = simulator_gains(cfg.plant, cfg.experiment.dtype)
+    e_truth = e_tests([truth] * len(tests), tests, fc.speed_floor_um_s)
+    sizes_used = [float(np.mean(r["n_train"])) for r in rows if r["kind"] == ec.kinds[0]]
+    for key in ("e_u", "e_r"):
+        errors = {}
+        for kind in ec.kinds:
+            sel = [r for r in rows if r["kind"] == kind]
+            errors[kind] = ([r[key]["mean"] for r in sel], [r[key]["std"] for r in sel])
+        fig = plots.model_error(sizes_used, errors, ylabel=f"relative test error {key}")
+        ax = fig.axes[0]
+        ref = float(np.mean([getattr(e, key) for e in e_truth]))
+        ax.axhline(ref, color="0.5", ls=":", lw=1, label="simulator g_true")
+        ax.axhline(0.2, color="k", ls="--", lw=0.8, label="paper ≈ 0.2 at ~800 rows")
+        ax.minorticks_off()
+        ax.set_xticks(sizes_used, [fmt(u) for u in sizes_used])
+        ax.legend(fontsize=7)
+        plots.save(fig, out_dir / f"model_error_{key}.png")
+    metrics = {
+        "seeds": seeds,
+        "sizes": list(ec.sizes),
+        "sizes_used_mean": sizes_used,
+        "pool_rows": [len(tr) for tr, _ in splits],
+        "n_test": [len(te) for te in tests],
+        "speed_floor_um_s": fc.speed_floor_um_s,
+        "model": {"activation": mc.activation, "neurons": mc.neurons},
+        "collect_seconds": t_collect,
+        "fit_seconds": t_fit,
+        "rows": rows,
+        "simulator_gains": {"e_u": _stat([e.e_u for e in e_truth]),
+                            "e_r": _stat([e.e_r for e in e_truth])},
+        "paper": {"decoupled_e_at_800": 0.2,
+                  "order": "global worst; decoupled more data-efficient than coupled"},
+    }
+    write_text(out_dir / "table.md", _markdown(cfg, metrics))
+    return metrics
+
+
+def _markdown(cfg: Config, m: dict) -> str:
+    ec = cfg.model_error
+    header = ["", "model"] + [f"n = {s}" for s in ec.sizes]
+    body = []
+    for key in ("e_u", "e_r"):
+        for kind in ec.kinds:
+            cells = []
+            for s in ec.sizes:
+                r = next(r for r in m["rows"] if r["kind"] == kind and r["size"] == s)
+                fail = f", {r['n_failed']} failed" if r["n_failed"] else ""
+                cells.append(fmt_pm(r[key]["mean"], r[key]["std"]) + fail)
+            body.append([f"{key}^test", kind] + cells)
+    sg = m["simulator_gains"]
+    clipped = [f"{s} → {fmt(u)}"
+               for s, u in zip(ec.sizes, m["sizes_used_mean"], strict=True) if u < s]
+    return (
+        "# Model error against training-set size (Fig. \"model error\")\n\n"
+        f"Mean ± std over {len(m['seeds'])} seeds of e_k^test (fraction; test rows with "
+        f"‖ẋ_k‖ > {m['speed_floor_um_s']:g} µm/s), {cfg.model.activation} RBF, "
+        f"p = {cfg.model.neurons}; nested training subsets of contiguous "
+        f"{ec.block_rows}-row blocks, test set fixed per seed "
+        f"({fmt(np.mean(m['n_test']))} rows on average).\n\n"
+        + markdown_table(header, body)
+        + "\nPaper: global model worst, decoupled more data-efficient than coupled, "
+        "decoupled ≈ 0.20 at ~800 training rows.\n\n"
+        f"Reference — the simulator's own quasi-static gains g_true on the same test rows: "
+        f"e_u^test = {fmt_pm(sg['e_u']['mean'], sg['e_u']['std'])}, "
+        f"e_r^test = {fmt_pm(sg['e_r']['mean'], sg['e_r']['std'])}.\n\n"
+        + (f"Sizes beyond a seed's training pool were clipped (mean rows used): "
+           f"{', '.join(clipped)}.\n\n" if clipped else "")
+        + f"Data: full plant, camera at {cfg.camera.frame_rate_hz:g} Hz, "
+        f"{cfg.collect.n_tracks} tracks × {cfg.collect.track_duration_s:g} s per seed "
+        f"(pool {fmt(np.mean(m['pool_rows']))} training rows on average); "
+        f"{cfg.fit.steps} Adam steps per fit; collection {m['collect_seconds']:.0f} s, fits "
+        f"{m['fit_seconds']:.0f} s.\n\n"
+        "## What differs from the paper\n\n"
+        "- Simulated data: object speeds ≤ ~0.85 µm/s against Brownian displacements of "
+        "~0.25 µm per axis per 1 s row (D ≈ 0.032 µm²/s) plus camera noise, so the errors "
+        "are dominated by velocity noise and sit far above the paper's ≈ 0.2; the "
+        "simulator's exact mean gains give the floor quoted above. The paper's noise level "
+        "and velocity estimation differ and are not fully described.\n"
+        "- The paper does not state how its subsets were drawn, nor its speed floor; ours "
+        "are stated above. A fit of a fixed step count is used at every size (no early "
+        "stopping, which would select on the test set).\n"
+    )
