@@ -44,7 +44,9 @@ class IcraSection:
     def __post_init__(self):
         for L in self.letters:
             if L not in trajectories.LETTERS:
-                raise ConfigError(f"icra.letters: expected letters of {trajectories.LETTERS}, got {L!r}")
+                raise ConfigError(
+                    f"icra.letters: expected letters of {trajectories.LETTERS}, got {L!r}"
+                )
         if not self.letters:
             raise ConfigError("icra.letters: expected at least one letter")
         for name in ("height_um", "speed_um_s"):
@@ -93,8 +95,10 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     metrics = {
         "trajectories": out,
         "model": {
-            "e_u_test": float(e_u), "e_u_test_std": float(e_u_sd),
-            "e_r_test": float(e_r), "e_r_test_std": float(e_r_sd),
+            "e_u_test": float(e_u),
+            "e_u_test_std": float(e_u_sd),
+            "e_r_test": float(e_r),
+            "e_r_test_std": float(e_r_sd),
             "speed_floor_um_s": cfg.fit.speed_floor_um_s,
             "rows_per_seed": float(np.mean([len(d) for d in datasets])),
             "x_r_avg_um": float(np.mean(xr)),
@@ -108,21 +112,37 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     rows = []
     for L in ic.letters:
         e = out[L]
-        rows.append([f'"{L}"', fmt_pm(e["mean_error_um"], e["mean_error_um_std"]),
-                     fmt_pm(e["max_error_um"], e["max_error_um_std"]),
-                     f'{e["contact_rate"]:.2f}', fmt_pm(e["min_s"], e["min_s_std"]),
-                     str(PAPER.get(L, {}).get("mean_error_um", "–")),
-                     str(PAPER.get(L, {}).get("max_error_um", "–"))])
+        rows.append(
+            [
+                f'"{L}"',
+                fmt_pm(e["mean_error_um"], e["mean_error_um_std"]),
+                fmt_pm(e["max_error_um"], e["max_error_um_std"]),
+                f"{e['contact_rate']:.2f}",
+                fmt_pm(e["min_s"], e["min_s_std"]),
+                str(PAPER.get(L, {}).get("mean_error_um", "–")),
+                str(PAPER.get(L, {}).get("max_error_um", "–")),
+            ]
+        )
     text = (
-        f"# Fig. \"ICRA\": tracking the letters ({n} seeds, mean ± std)\n\n"
-        + markdown_table(["letter", "mean error (µm)", "max error (µm)", "contact rate",
-                          "min s", "paper mean (µm)", "paper max (µm)"], rows)
+        f'# Fig. "ICRA": tracking the letters ({n} seeds, mean ± std)\n\n'
+        + markdown_table(
+            [
+                "letter",
+                "mean error (µm)",
+                "max error (µm)",
+                "contact rate",
+                "min s",
+                "paper mean (µm)",
+                "paper max (µm)",
+            ],
+            rows,
+        )
         + f"\nModel (decoupled multi-quadric, {cfg.model.neurons} neurons, "
         f"{metrics['model']['rows_per_seed']:.0f} rows/seed): e_u^test = {fmt_pm(e_u, e_u_sd)}, "
         f"e_r^test = {fmt_pm(e_r, e_r_sd)} (rows with speed ≥ {cfg.fit.speed_floor_um_s} µm/s; "
         "paper ≈ 0.19 / 0.21).\n\n"
         "Paper: all four letters tracked without contact; smallest mean error ≈ 0.4 µm on "
-        "\"C\", largest error 7.3 µm at the corner of \"A\". Ours run on the simulated full "
+        '"C", largest error 7.3 µm at the corner of "A". Ours run on the simulated full '
         f"plant at {ic.speed_um_s} µm/s with {cfg.plant.temperature_k} K Brownian motion and "
         f"{cfg.camera.noise_px} px localization noise; the paper's speeds, letter size and "
         "camera are not stated, so absolute errors are not comparable one to one.\n"

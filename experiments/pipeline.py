@@ -78,8 +78,11 @@ def _dtype(name: str):
 def plant_setup(plant_cfg: pl.PlantConfig, camera_cfg: cam.CameraConfig, dtype="float32"):
     """(plant, PlantParams, CameraParams) from the config sections."""
     dt = _dtype(dtype)
-    return (pl.make_plant(plant_cfg), pl.params_from_config(plant_cfg, dt),
-            cam.params_from_config(camera_cfg, dt))
+    return (
+        pl.make_plant(plant_cfg),
+        pl.params_from_config(plant_cfg, dt),
+        cam.params_from_config(camera_cfg, dt),
+    )
 
 
 def collect_datasets(plant_cfg, camera_cfg, collect_cfg, seeds: Sequence[int], dtype="float32"):
@@ -104,26 +107,39 @@ def collect_datasets(plant_cfg, camera_cfg, collect_cfg, seeds: Sequence[int], d
             raise data.DataError(f"collect: seed #{i} kept no rows ({report.summary()})")
         sub = ds.subset(np.nonzero(mask)[0])
         s = np.linalg.norm(np.asarray(sub.x_r), axis=1) / (2 * plant_cfg.radius_um)
-        out.append((sub, report._replace(n_rows=len(sub), s_range=(float(s.min()), float(s.max())))))
+        out.append(
+            (sub, report._replace(n_rows=len(sub), s_range=(float(s.min()), float(s.max()))))
+        )
     return out
 
 
-def fit_models(model_cfg: model.ModelConfig, fit_cfg: fit.FitConfig, datasets, seeds,
-               progress=False):
+def fit_models(
+    model_cfg: model.ModelConfig, fit_cfg: fit.FitConfig, datasets, seeds, progress=False
+):
     """Split each seed's data (by track), build and fit its model.
 
     Returns:
       (models, histories, etests, (train, test) per seed).
     """
-    splits = [data.split(ds, fit_cfg.test_fraction, by=fit_cfg.split, seed=s,
-                         n_blocks=fit_cfg.split_blocks) for ds, s in zip(datasets, seeds)]
-    init = [model.build_model(model_cfg, tr, jr.key(s)) for (tr, _), s in zip(splits, seeds)]
+    splits = [
+        data.split(
+            ds, fit_cfg.test_fraction, by=fit_cfg.split, seed=s, n_blocks=fit_cfg.split_blocks
+        )
+        for ds, s in zip(datasets, seeds, strict=False)
+    ]
+    init = [
+        model.build_model(model_cfg, tr, jr.key(s))
+        for (tr, _), s in zip(splits, seeds, strict=False)
+    ]
     models, hists = [], []
-    for m, (tr, te) in zip(init, splits):
+    for m, (tr, te) in zip(init, splits, strict=False):
         fm, h = fit.fit(m, tr, te, fit_cfg, progress=progress)
         models.append(fm)
         hists.append(h)
-    etests = [fit.e_test(m, te, fit_cfg.speed_floor_um_s) for m, (_, te) in zip(models, splits)]
+    etests = [
+        fit.e_test(m, te, fit_cfg.speed_floor_um_s)
+        for m, (_, te) in zip(models, splits, strict=False)
+    ]
     return models, hists, etests, splits
 
 
@@ -159,13 +175,19 @@ def stack(trees):
 
 def unstack(tree, n: int):
     arrays, static = eqx.partition(tree, eqx.is_array)
-    return [eqx.combine(jax.tree_util.tree_map(lambda x, i=i: x[i], arrays), static)
-            for i in range(n)]
+    return [
+        eqx.combine(jax.tree_util.tree_map(lambda x, i=i: x[i], arrays), static) for i in range(n)
+    ]
 
 
 def make_controllers(ctrl_cfg: control.ControlConfig, models, x_r_avgs):
     """One controller per seed (its own fitted model and standoff), stacked."""
-    return stack([control.make_controller(ctrl_cfg, m, float(x)) for m, x in zip(models, x_r_avgs)])
+    return stack(
+        [
+            control.make_controller(ctrl_cfg, m, float(x))
+            for m, x in zip(models, x_r_avgs, strict=False)
+        ]
+    )
 
 
 def initial_state(traj: trajectories.Trajectory, standoff_um: float):
@@ -181,14 +203,33 @@ def initial_state(traj: trajectories.Trajectory, standoff_um: float):
 def _track_batch(controllers, plant, prepared, x_a0, x_u0, refs, camera, keys, record_k: int):
     def one(ctrl, xa, xu, key):
         st0 = plant.init(prepared, xa, xu)
-        return ro.rollout(ctrl, ctrl.init(), refs, plant, prepared, st0, camera, key,
-                          record=f"decimate:{record_k}" if record_k > 1 else "full")
+        return ro.rollout(
+            ctrl,
+            ctrl.init(),
+            refs,
+            plant,
+            prepared,
+            st0,
+            camera,
+            key,
+            record=f"decimate:{record_k}" if record_k > 1 else "full",
+        )
 
     return jax.vmap(one)(controllers, x_a0, x_u0, keys)
 
 
-def track(controllers, n: int, plant, params, camera, traj: trajectories.Trajectory,
-          lookahead_steps: int, standoffs, seeds, record_every: int = 1):
+def track(
+    controllers,
+    n: int,
+    plant,
+    params,
+    camera,
+    traj: trajectories.Trajectory,
+    lookahead_steps: int,
+    standoffs,
+    seeds,
+    record_every: int = 1,
+):
     """Closed-loop tracking of ``traj`` for n stacked controllers (one per seed).
 
     Returns a dict of per-seed NumPy arrays: tracking errors against the reference *path*

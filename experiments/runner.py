@@ -78,10 +78,14 @@ def cli_collect(args) -> int:
     from experiments.pipeline import CollectOnly, collect_datasets
     from jaxpush import data
 
-    cfg = (C.load(args.config, CollectOnly, args.overrides) if args.config
-           else C.loads("", CollectOnly, args.overrides))
-    [(ds, report)] = collect_datasets(cfg.plant, cfg.camera, cfg.collect, [args.seed],
-                                      cfg.experiment.dtype)
+    cfg = (
+        C.load(args.config, CollectOnly, args.overrides)
+        if args.config
+        else C.loads("", CollectOnly, args.overrides)
+    )
+    [(ds, report)] = collect_datasets(
+        cfg.plant, cfg.camera, cfg.collect, [args.seed], cfg.experiment.dtype
+    )
     path = data.save(ds, args.out)
     print(f"wrote {len(ds)} rows to {path}: {report.summary()}", file=sys.stderr)
     return 0

@@ -67,46 +67,75 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     dt = float(camera.period)
     la = max(1, round(t2.lookahead_um / (t2.speed_um_s * dt)))
     L = len(t2.lams)
-    ctrl = PL.stack([
-        PL.unstack(PL.make_controllers(dataclasses.replace(cfg.control, lam=lam), models, xr), n)[i]
-        for lam in t2.lams for i in range(n)
-    ])
+    ctrl = PL.stack(
+        [
+            PL.unstack(
+                PL.make_controllers(dataclasses.replace(cfg.control, lam=lam), models, xr), n
+            )[i]
+            for lam in t2.lams
+            for i in range(n)
+        ]
+    )
     rel = np.zeros((len(t2.radii_um), L, n))
     contact = np.zeros((len(t2.radii_um), L, n))
     bar = Progress(len(t2.radii_um), "table2 radii", progress)
     for ri, radius in enumerate(t2.radii_um):
         traj = trajectories.circle(radius, t2.speed_um_s, dt, turns=t2.turns)
-        r = PL.track(ctrl, L * n, plant, params, camera, traj, la, xr * L, seeds * L,
-                     t2.record_every)
+        r = PL.track(
+            ctrl, L * n, plant, params, camera, traj, la, xr * L, seeds * L, t2.record_every
+        )
         rel[ri] = (r["err_path"].mean(axis=1) / radius).reshape(L, n)
         contact[ri] = r["contact"].reshape(L, n)
         bar.update(note=f"r={radius:g}")
     pct = 100.0 * rel
     mu, sd = pct.mean(axis=2), pct.std(axis=2)
-    cells = {f"r{radius:g}_lam{lam:g}": {"mean_rel_error_pct": float(mu[i, j]),
-                                          "mean_rel_error_pct_std": float(sd[i, j]),
-                                          "contact_rate": float(contact[i, j].mean())}
-             for i, radius in enumerate(t2.radii_um) for j, lam in enumerate(t2.lams)}
-    fig = plots.heatmap(mu, [f"{r:g}" for r in t2.radii_um], [f"{lam:g}" for lam in t2.lams],
-                        "radius (µm)", "λ", title="mean relative error (%)")
+    cells = {
+        f"r{radius:g}_lam{lam:g}": {
+            "mean_rel_error_pct": float(mu[i, j]),
+            "mean_rel_error_pct_std": float(sd[i, j]),
+            "contact_rate": float(contact[i, j].mean()),
+        }
+        for i, radius in enumerate(t2.radii_um)
+        for j, lam in enumerate(t2.lams)
+    }
+    fig = plots.heatmap(
+        mu,
+        [f"{r:g}" for r in t2.radii_um],
+        [f"{lam:g}" for lam in t2.lams],
+        "radius (µm)",
+        "λ",
+        title="mean relative error (%)",
+    )
     plots.save(fig, out_dir / "table2.png")
-    header = ["radius (µm)"] + [f"λ = {lam:g} (ours)" for lam in t2.lams] + [
-        f"λ = {lam:g} (paper)" for lam in t2.lams]
+    header = (
+        ["radius (µm)"]
+        + [f"λ = {lam:g} (ours)" for lam in t2.lams]
+        + [f"λ = {lam:g} (paper)" for lam in t2.lams]
+    )
     rows = []
     for i, radius in enumerate(t2.radii_um):
         paper = PAPER.get(float(radius))
         paper_cells = [f"{p:g}" for p in paper] if paper and L == 3 else ["–"] * L
-        rows.append([f"{radius:g}"] + [f"{mu[i, j]:.3g} ± {sd[i, j]:.2g}" for j in range(L)]
-                    + paper_cells)
-    text = (f"# Table II: mean relative tracking error (%) on circles ({n} seeds)\n\n"
-            + markdown_table(header, rows)
-            + "\nRelative error = mean distance from the object to the circle / radius, in %. "
-            "Paper: the error falls with the radius, and a larger λ helps at high curvature. "
-            f"Ours: full plant, {t2.speed_um_s} µm/s, {t2.turns:g} lap(s).\n")
+        rows.append(
+            [f"{radius:g}"] + [f"{mu[i, j]:.3g} ± {sd[i, j]:.2g}" for j in range(L)] + paper_cells
+        )
+    text = (
+        f"# Table II: mean relative tracking error (%) on circles ({n} seeds)\n\n"
+        + markdown_table(header, rows)
+        + "\nRelative error = mean distance from the object to the circle / radius, in %. "
+        "Paper: the error falls with the radius, and a larger λ helps at high curvature. "
+        f"Ours: full plant, {t2.speed_um_s} µm/s, {t2.turns:g} lap(s).\n"
+    )
     write_text(out_dir / "table2.md", text)
     write_text(out_dir / "table.md", text)
-    return {"cells": cells, "lams": list(t2.lams), "radii_um": list(t2.radii_um),
-            "mean_rel_error_pct": mu.tolist(), "mean_rel_error_pct_std": sd.tolist(),
-            "model": PL.summarize({"e_u_test": [e.e_u for e in etests],
-                                   "e_r_test": [e.e_r for e in etests]}),
-            "seeds": n}
+    return {
+        "cells": cells,
+        "lams": list(t2.lams),
+        "radii_um": list(t2.radii_um),
+        "mean_rel_error_pct": mu.tolist(),
+        "mean_rel_error_pct_std": sd.tolist(),
+        "model": PL.summarize(
+            {"e_u_test": [e.e_u for e in etests], "e_r_test": [e.e_r for e in etests]}
+        ),
+        "seeds": n,
+    }

@@ -22,7 +22,11 @@ from jaxpush.sim import plant as pl
 from jaxpush.trajectories import TrajectoryConfig
 
 KINDS = ("adaptive_qp", "p", "feedback_linearization")
-LABEL = {"adaptive_qp": "adaptive QP", "p": "P controller", "feedback_linearization": "feedback lin."}
+LABEL = {
+    "adaptive_qp": "adaptive QP",
+    "p": "P controller",
+    "feedback_linearization": "feedback lin.",
+}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -68,8 +72,18 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     bar = Progress(len(cfg.track.controllers), "track", progress)
     for kind in cfg.track.controllers:
         ctrl = PL.make_controllers(dataclasses.replace(cfg.control, kind=kind), models, xr)
-        r = PL.track(ctrl, n, plant, params, camera, traj, tc.lookahead_steps(dt), xr, seeds,
-                     cfg.track.record_every)
+        r = PL.track(
+            ctrl,
+            n,
+            plant,
+            params,
+            camera,
+            traj,
+            tc.lookahead_steps(dt),
+            xr,
+            seeds,
+            cfg.track.record_every,
+        )
         per_seed = PL.episode_metrics(r)
         out[kind] = PL.summarize(per_seed)
         out[kind]["contact_step_first_s"] = (
@@ -81,26 +95,50 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
         panels[title] = (traj.x, r["x_u"][0], r["x_a"][0])
         bar.update(note=f"{kind}: {out[kind]['mean_error_um']:.2f} µm")
     radius = cfg.plant.radius_um
-    plots.save(plots.tracking_grid(panels, radius, radius, suptitle=f"seed {seeds[0]}"),
-               out_dir / "tracking.png")
+    plots.save(
+        plots.tracking_grid(panels, radius, radius, suptitle=f"seed {seeds[0]}"),
+        out_dir / "tracking.png",
+    )
     e_u, e_r = [e.e_u for e in etests], [e.e_r for e in etests]
     metrics = {
         "controllers": out,
         "model": PL.summarize({"e_u_test": e_u, "e_r_test": e_r}),
-        "trajectory": {"kind": tc.kind, "length_um": traj.length_um, "speed_um_s": tc.speed_um_s,
-                       "periods": len(traj.t)},
+        "trajectory": {
+            "kind": tc.kind,
+            "length_um": traj.length_um,
+            "speed_um_s": tc.speed_um_s,
+            "periods": len(traj.t),
+        },
         "seeds": n,
     }
-    rows = [[LABEL[k], fmt_pm(v["mean_error_um"], v["mean_error_um_std"]),
-             fmt_pm(v["max_error_um"], v["max_error_um_std"]),
-             fmt_pm(v["final_error_um"], v["final_error_um_std"]), f"{v['contact_rate']:.2f}",
-             fmt_pm(v["min_s"], v["min_s_std"])] for k, v in out.items()]
-    text = (f"# Tracking a {tc.kind} ({traj.length_um:.0f} µm at {tc.speed_um_s} µm/s, {n} seeds)\n\n"
-            + markdown_table(["controller", "mean error (µm)", "max error (µm)",
-                              "final error (µm)", "contact rate", "min s"], rows))
+    rows = [
+        [
+            LABEL[k],
+            fmt_pm(v["mean_error_um"], v["mean_error_um_std"]),
+            fmt_pm(v["max_error_um"], v["max_error_um_std"]),
+            fmt_pm(v["final_error_um"], v["final_error_um_std"]),
+            f"{v['contact_rate']:.2f}",
+            fmt_pm(v["min_s"], v["min_s_std"]),
+        ]
+        for k, v in out.items()
+    ]
+    text = (
+        f"# Tracking a {tc.kind} ({traj.length_um:.0f} µm at {tc.speed_um_s} µm/s, {n} seeds)\n\n"
+        + markdown_table(
+            [
+                "controller",
+                "mean error (µm)",
+                "max error (µm)",
+                "final error (µm)",
+                "contact rate",
+                "min s",
+            ],
+            rows,
+        )
+    )
     if "p" in out:
         text += (
-            "\nPaper (Fig. \"traj\"): the adaptive QP controller completes the task; the P "
+            '\nPaper (Fig. "traj"): the adaptive QP controller completes the task; the P '
             "controller's error fails to converge and the robot touches the object, which "
             "adheres. In this simulator the RPB hydrodynamics repel the object whenever the "
             "robot closes in (the relative normal gain is positive below the standoff s*), so "

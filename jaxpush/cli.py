@@ -64,11 +64,18 @@ def _fit(p: argparse.ArgumentParser) -> None:
     _overrides(p)
 
 
-@_command("sweep", "run a config over a grid of parameters and seeds", "experiments.sweep_cli:cli_sweep")
+@_command(
+    "sweep", "run a config over a grid of parameters and seeds", "experiments.sweep_cli:cli_sweep"
+)
 def _sweep(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", help="base experiment TOML (a tracking config)")
-    p.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,…",
-                   help="a grid axis, e.g. --grid control.lam=1,2,5 (repeatable)")
+    p.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2,…",
+        help="a grid axis, e.g. --grid control.lam=1,2,5 (repeatable)",
+    )
     p.add_argument("--seeds", type=int, default=None, help="seeds per grid point")
     p.add_argument("--out", default=None, help="output directory (default runs/sweep)")
     p.add_argument("--chunk", type=int, default=0, help="episodes per compiled chunk (0: all)")
@@ -76,18 +83,28 @@ def _sweep(p: argparse.ArgumentParser) -> None:
     _overrides(p)
 
 
-@_command("hardware", "run the real-time loop (simulated rig with --sim)",
-          "experiments.hardware_sim:cli_hardware")
+@_command(
+    "hardware",
+    "run the real-time loop (simulated rig with --sim)",
+    "experiments.hardware_sim:cli_hardware",
+)
 def _hardware(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--sim", metavar="CONFIG", required=True,
-                   help="run against the simulated camera and coil driver on the full plant")
+    p.add_argument(
+        "--sim",
+        metavar="CONFIG",
+        required=True,
+        help="run against the simulated camera and coil driver on the full plant",
+    )
     p.add_argument("--out", default=None, help="output directory (default runs/hardware)")
     p.add_argument("--frames", type=int, default=None, help="stop after this many frames")
     _overrides(p)
 
 
-@_command("bench", "measure controller tick, throughput, fitting and memory",
-          "experiments.benchmark:cli_bench")
+@_command(
+    "bench",
+    "measure controller tick, throughput, fitting and memory",
+    "experiments.benchmark:cli_bench",
+)
 def _bench(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", default="bench.json", help="JSON file to write")
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")

@@ -77,7 +77,10 @@ def _check_value(tp: Any, value: Any, key: str) -> Any:
             return tuple(_check_value(args[0], v, f"{key}[{i}]") for i, v in enumerate(value))
         if len(value) != len(args):
             raise ConfigError(f"{key}: expected {len(args)} items, got {len(value)}: {value!r}")
-        return tuple(_check_value(a, v, f"{key}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+        return tuple(
+            _check_value(a, v, f"{key}[{i}]")
+            for i, (a, v) in enumerate(zip(args, value, strict=False))
+        )
     if dataclasses.is_dataclass(tp):
         if not isinstance(value, Mapping):
             raise ConfigError(f"{key}: expected a table, got {value!r} ({type(value).__name__})")

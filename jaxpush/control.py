@@ -261,9 +261,20 @@ class AdaptiveQP(eqx.Module):
         # paper eq. (online update), with the regressor of the period just measured
         tau1 = jnp.where((self.antiwindup > 0) & state.prev_saturated, 0.0, self.tau1)
         new = adapt.update(
-            adapt.AdaptState(state.W_u, state.W_r), model, state.prev_x_r, state.prev_u,
-            state.prev_dx_u, state.prev_dx_r, e_u, e_r, dts, tau1, self.tau2, self.lam,
-            self.w_bound, self.normalize > 0,
+            adapt.AdaptState(state.W_u, state.W_r),
+            model,
+            state.prev_x_r,
+            state.prev_u,
+            state.prev_dx_u,
+            state.prev_dx_r,
+            e_u,
+            e_r,
+            dts,
+            tau1,
+            self.tau2,
+            self.lam,
+            self.w_bound,
+            self.normalize > 0,
         )
         do_adapt = ok & (self.adapt > 0)
         W_u = jnp.where(do_adapt, new.W_u, state.W_u)
@@ -396,8 +407,9 @@ def step(params, state: ControlState, obs: Observation, ref: Reference):
     return params(state, obs, ref)
 
 
-def make_controller(cfg: ControlConfig, model=None, x_r_avg_um: float | None = None,
-                    dtype=jnp.float32):
+def make_controller(
+    cfg: ControlConfig, model=None, x_r_avg_um: float | None = None, dtype=jnp.float32
+):
     """Build the controller a config names.
 
     Args:
@@ -426,8 +438,9 @@ def make_controller(cfg: ControlConfig, model=None, x_r_avg_um: float | None = N
     if model is None:
         raise ConfigError(f"control.kind = {cfg.kind!r} needs a fitted model")
     if cfg.kind == "feedback_linearization":
-        return FeedbackLinearization(model=model, alpha=f(cfg.alpha), u_max=f(cfg.u_max),
-                                     reg=f(1e-6))
+        return FeedbackLinearization(
+            model=model, alpha=f(cfg.alpha), u_max=f(cfg.u_max), reg=f(1e-6)
+        )
     return AdaptiveQP(
         model=model,
         alpha=f(cfg.alpha),

@@ -39,8 +39,7 @@ def save(fig, path: str | Path, dpi: int = 120) -> Path:
 def _draw_track(ax, ref, x_u, x_a, r_a, r_u, n_bodies=4, label=True):
     ax.plot(ref[:, 0], ref[:, 1], color=REF, lw=1.5, label="reference" if label else None)
     ax.plot(x_u[:, 0], x_u[:, 1], color=OBJ_PATH, lw=1.2, label="object" if label else None)
-    ax.plot(x_a[:, 0], x_a[:, 1], color=ROBOT, lw=0.6, alpha=0.4,
-            label="robot" if label else None)
+    ax.plot(x_a[:, 0], x_a[:, 1], color=ROBOT, lw=0.6, alpha=0.4, label="robot" if label else None)
     for i in np.linspace(0, len(x_u) - 1, n_bodies).astype(int):
         ax.add_patch(Circle(x_u[i], r_u, fill=False, color=OBJ, lw=1.0))
         ax.add_patch(Circle(x_a[i], r_a, fill=False, color=ROBOT, lw=1.0))
@@ -66,9 +65,10 @@ def tracking_grid(panels: Mapping[str, tuple], r_a=5.0, r_u=5.0, suptitle=""):
     """
     n = len(panels)
     fig, axes = plt.subplots(1, n, figsize=(3.2 * n, 3.6), squeeze=False)
-    for ax, (title, (ref, x_u, x_a)) in zip(axes[0], panels.items()):
-        _draw_track(ax, np.asarray(ref), np.asarray(x_u), np.asarray(x_a), r_a, r_u,
-                    label=ax is axes[0][0])
+    for ax, (title, (ref, x_u, x_a)) in zip(axes[0], panels.items(), strict=False):
+        _draw_track(
+            ax, np.asarray(ref), np.asarray(x_u), np.asarray(x_a), r_a, r_u, label=ax is axes[0][0]
+        )
         ax.set_title(title, fontsize=9)
     axes[0][0].legend(fontsize=7, loc="best")
     if suptitle:
@@ -95,8 +95,15 @@ def gains(s, curves: Mapping[str, tuple], binned: Mapping[str, tuple] | None = N
             axes[1].plot(s, nr[:, c], styles[j % 4], color=f"C{c}", label=f"{label} {comp[c]}")
     for label, (sb, nu, nr) in (binned or {}).items():
         for c in range(2):
-            axes[0].plot(sb, np.asarray(nu)[:, c], "o", ms=3, color=f"C{c}", alpha=0.6,
-                         label=f"{label} {comp[c]}")
+            axes[0].plot(
+                sb,
+                np.asarray(nu)[:, c],
+                "o",
+                ms=3,
+                color=f"C{c}",
+                alpha=0.6,
+                label=f"{label} {comp[c]}",
+            )
             axes[1].plot(sb, np.asarray(nr)[:, c], "o", ms=3, color=f"C{c}", alpha=0.6)
     axes[0].set_title("N_u(s): object")
     axes[1].set_title("N_r(s): relative")
@@ -130,8 +137,9 @@ def model_error(sizes, errors: Mapping[str, tuple], ylabel="relative test error 
     return fig
 
 
-def heatmap(values, rows: Sequence, cols: Sequence, row_label: str, col_label: str, title="",
-            fmt="{:.3g}"):
+def heatmap(
+    values, rows: Sequence, cols: Sequence, row_label: str, col_label: str, title="", fmt="{:.3g}"
+):
     """A table as a heat map (Table II: radius × λ)."""
     v = np.asarray(values, float)
     fig, ax = plt.subplots(figsize=(1.1 * len(cols) + 1.5, 0.8 * len(rows) + 1.2))
@@ -149,8 +157,18 @@ def heatmap(values, rows: Sequence, cols: Sequence, row_label: str, col_label: s
     return fig
 
 
-def navigation(circles=None, tree=None, raw=None, smooth=None, tracked=None, start=None,
-               goal=None, extent=None, grid=None, title=""):
+def navigation(
+    circles=None,
+    tree=None,
+    raw=None,
+    smooth=None,
+    tracked=None,
+    start=None,
+    goal=None,
+    extent=None,
+    grid=None,
+    title="",
+):
     """Navigation result: obstacles, tree edges, raw path, smoothed path, tracked path.
 
     Args:
@@ -163,18 +181,25 @@ def navigation(circles=None, tree=None, raw=None, smooth=None, tracked=None, sta
     if grid is not None:
         occ, (x0, y0, cell) = grid
         h, w = occ.shape
-        ax.imshow(occ, origin="lower", cmap="Greys", alpha=0.5,
-                  extent=(x0, x0 + w * cell, y0, y0 + h * cell))
-    for c in ([] if circles is None else np.asarray(circles)):
+        ax.imshow(
+            occ,
+            origin="lower",
+            cmap="Greys",
+            alpha=0.5,
+            extent=(x0, x0 + w * cell, y0, y0 + h * cell),
+        )
+    for c in [] if circles is None else np.asarray(circles):
         ax.add_patch(Circle(c[:2], c[2], color="0.6"))
     if tree is not None:
         nodes, parents = (np.asarray(a) for a in tree)
         for i, p in enumerate(parents):
             if p >= 0:
-                ax.plot([nodes[i, 0], nodes[p, 0]], [nodes[i, 1], nodes[p, 1]], color="0.8",
-                        lw=0.4)
-    for path, style, label in ((raw, "k--", "raw path"), (smooth, "-", "smoothed"),
-                               (tracked, "-", "object")):
+                ax.plot([nodes[i, 0], nodes[p, 0]], [nodes[i, 1], nodes[p, 1]], color="0.8", lw=0.4)
+    for path, style, label in (
+        (raw, "k--", "raw path"),
+        (smooth, "-", "smoothed"),
+        (tracked, "-", "object"),
+    ):
         if path is not None and len(path):
             path = np.asarray(path)
             color = REF if label == "smoothed" else (OBJ_PATH if label == "object" else None)

@@ -229,14 +229,28 @@ def letter_path(name: str, height_um: float = 80.0, origin=(0.0, 0.0)) -> list[L
     raise ConfigError(f"letter: expected one of {', '.join(LETTERS)}, got {name!r}")
 
 
-def letter(name: str, speed_um_s: float, dt: float, height_um: float = 80.0, origin=(0.0, 0.0),
-           hold_s: float = 0.0) -> Trajectory:
+def letter(
+    name: str,
+    speed_um_s: float,
+    dt: float,
+    height_um: float = 80.0,
+    origin=(0.0, 0.0),
+    hold_s: float = 0.0,
+) -> Trajectory:
     """The letter ``name`` of the paper's Fig. "ICRA" as a trajectory."""
     return sample_path(letter_path(name, height_um, origin), speed_um_s, dt, hold_s=hold_s)
 
 
-def circle(radius_um: float, speed_um_s: float, dt: float, center=(0.0, 0.0), turns: float = 1.0,
-           start_angle: float = -math.pi / 2, ccw: bool = True, hold_s: float = 0.0) -> Trajectory:
+def circle(
+    radius_um: float,
+    speed_um_s: float,
+    dt: float,
+    center=(0.0, 0.0),
+    turns: float = 1.0,
+    start_angle: float = -math.pi / 2,
+    ccw: bool = True,
+    hold_s: float = 0.0,
+) -> Trajectory:
     """A circle of radius ``radius_um`` (Table II: 25, 50, 75 µm) run ``turns`` times."""
     if not radius_um > 0:
         raise ConfigError(f"radius_um: expected > 0, got {radius_um!r}")
@@ -251,8 +265,13 @@ def circle(radius_um: float, speed_um_s: float, dt: float, center=(0.0, 0.0), tu
     )
 
 
-def bezier_trajectory(control_points: np.ndarray, speed_um_s: float, dt: float,
-                      n_dense: int = 2000, hold_s: float = 0.0) -> Trajectory:
+def bezier_trajectory(
+    control_points: np.ndarray,
+    speed_um_s: float,
+    dt: float,
+    n_dense: int = 2000,
+    hold_s: float = 0.0,
+) -> Trajectory:
     """A single Bézier curve (paper eq. Bezier) through de Casteljau evaluation."""
     cp = np.asarray(control_points, float)
     if cp.ndim != 2 or cp.shape[1] != 2 or len(cp) < 2:
@@ -334,11 +353,12 @@ class TrajectoryConfig:
 
 
 def from_config(cfg: TrajectoryConfig, dt: float, origin=(0.0, 0.0)) -> Trajectory:
-    """The trajectory a config describes, starting at ``origin`` (µm) for letters/circles' centre."""
+    """The trajectory a config describes, at ``origin`` (µm): letter start or circle centre."""
     if cfg.kind == "letter":
         return letter(cfg.letter, cfg.speed_um_s, dt, cfg.height_um, origin, hold_s=cfg.hold_s)
     if cfg.kind == "circle":
-        return circle(cfg.radius_um, cfg.speed_um_s, dt, center=origin, turns=cfg.turns,
-                      hold_s=cfg.hold_s)
+        return circle(
+            cfg.radius_um, cfg.speed_um_s, dt, center=origin, turns=cfg.turns, hold_s=cfg.hold_s
+        )
     cp = np.asarray(cfg.control_points_um) + np.asarray(origin)
     return bezier_trajectory(cp, cfg.speed_um_s, dt, hold_s=cfg.hold_s)

@@ -54,7 +54,11 @@ def run(controller, truth, x_a0, x_u0, refs: Reference, noise_um: float = 0.0, k
         x_a_new = x_a + DT * (v_u - v_r)
         return (x_a_new, x_u_new, cs, t + DT), (x_a, x_u, u, info)
 
-    init = (jnp.asarray(x_a0, jnp.float32), jnp.asarray(x_u0, jnp.float32), controller.init(),
-            jnp.zeros((), jnp.float32))
+    init = (
+        jnp.asarray(x_a0, jnp.float32),
+        jnp.asarray(x_u0, jnp.float32),
+        controller.init(),
+        jnp.zeros((), jnp.float32),
+    )
     _, out = jax.lax.scan(body, init, (refs, keys))
     return out

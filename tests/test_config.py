@@ -36,8 +36,11 @@ def test_load_save_load_roundtrip(tmp_path):
 
 
 def test_overrides_dotted_and_typed():
-    c = C.loads("", Top, overrides=["fit.lr=3e-3", "fit.activation=gaussian", "flag=true",
-                                    "grid=[4,5]", 'name="b"'])
+    c = C.loads(
+        "",
+        Top,
+        overrides=["fit.lr=3e-3", "fit.activation=gaussian", "flag=true", "grid=[4,5]", 'name="b"'],
+    )
     assert c.fit.lr == 3e-3 and c.fit.activation == "gaussian" and c.flag and c.grid == (4, 5)
     assert c.name == "b"
 
@@ -55,7 +58,7 @@ def test_overrides_dotted_and_typed():
         ("", ["flag=1"], r"flag: expected bool"),
         ("", ["fit.lr"], r"expected KEY=VALUE"),
         ("", ["name.x=1"], r"name: expected str"),
-        ("name = \"a\"", ["name.x=1"], r"name: is a value, not a table"),
+        ('name = "a"', ["name.x=1"], r"name: is a value, not a table"),
         ("x = = 1", [], r"invalid TOML"),
         ("[fit]\nlr = nan", [], r"fit\.lr: expected a finite float"),
     ],

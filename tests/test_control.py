@@ -47,8 +47,8 @@ def test_conformance_battery(kind, truth, key):
     assert np.all(np.linalg.norm(np.asarray(u), axis=1) <= 2 * np.pi * (1 + 1e-5))
     # vmap = loop, jit = no-jit
     for i in (0, 7, 99):
-        oi = jax.tree.map(lambda a: a[i], obs)
-        ri = jax.tree.map(lambda a: a[i], ref)
+        oi = jax.tree.map(lambda a, i=i: a[i], obs)
+        ri = jax.tree.map(lambda a, i=i: a[i], ref)
         ui, _, _ = control.step(c, st, oi, ri)
         np.testing.assert_allclose(ui, u[i], rtol=1e-4, atol=1e-5)
     # invalid observation → zero command
@@ -57,15 +57,20 @@ def test_conformance_battery(kind, truth, key):
     assert np.all(np.asarray(ub) == 0) and not np.any(np.asarray(ib.adapted))
     # object on its target; robot on top of the object; both at once
     z = jnp.zeros(2)
-    for x_a, x_u, x_des in ((z, jnp.array([20.0, 0]), jnp.array([20.0, 0])),
-                            (jnp.array([3.0, 3]), jnp.array([3.0, 3]), jnp.array([9.0, 0])),
-                            (z, z, z)):
+    for x_a, x_u, x_des in (
+        (z, jnp.array([20.0, 0]), jnp.array([20.0, 0])),
+        (jnp.array([3.0, 3]), jnp.array([3.0, 3]), jnp.array([9.0, 0])),
+        (z, z, z),
+    ):
         o = Observation(t=jnp.zeros(()), x_a=x_a, x_u=x_u, valid=jnp.array(True))
         r = Reference(x_des=x_des, v_des=z)
         ud, sd, idg = jax.jit(control.step)(c, st, o, r)
         assert np.all(np.isfinite(np.asarray(ud)))
-        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves((sd, idg))
-                   if jnp.issubdtype(x.dtype, jnp.floating))
+        assert all(
+            np.all(np.isfinite(np.asarray(x)))
+            for x in jax.tree.leaves((sd, idg))
+            if jnp.issubdtype(x.dtype, jnp.floating)
+        )
 
 
 def test_no_retrace(truth, key):
@@ -127,7 +132,7 @@ def test_closed_loop_inclass_circle_tracks_without_contact(truth):
     err = trajectories.distance_to_path(tr.x, np.asarray(x_u))
     s = np.asarray(info.s)
     assert s.min() > 2.0, s.min()  # never near contact (s = 1)
-    assert err[len(err) // 5:].mean() < 3.0, err.mean()  # µm, after the transient
+    assert err[len(err) // 5 :].mean() < 3.0, err.mean()  # µm, after the transient
     assert np.all(np.asarray(info.feasible))
 
 

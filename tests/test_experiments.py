@@ -8,13 +8,20 @@ import pytest
 from jaxpush import cli
 
 TINY = [
-    "--seeds", "2",
-    "--set", "plant.kind=quasi_static",
-    "--set", "collect.n_tracks=3",
-    "--set", "collect.track_duration_s=40",
-    "--set", "fit.steps=200",
-    "--set", "fit.chunk=100",
-    "--set", "model.neurons=8",
+    "--seeds",
+    "2",
+    "--set",
+    "plant.kind=quasi_static",
+    "--set",
+    "collect.n_tracks=3",
+    "--set",
+    "collect.track_duration_s=40",
+    "--set",
+    "fit.steps=200",
+    "--set",
+    "fit.chunk=100",
+    "--set",
+    "model.neurons=8",
 ]
 
 
@@ -40,8 +47,16 @@ def run(tmp_path, config, *extra):
 
 
 def test_icra_tiny(tmp_path):
-    out, m = run(tmp_path, "configs/icra.toml", "--set", 'icra.letters=["I", "A"]',
-                 "--set", "icra.height_um=12", "--set", "icra.hold_s=2")
+    out, m = run(
+        tmp_path,
+        "configs/icra.toml",
+        "--set",
+        'icra.letters=["I", "A"]',
+        "--set",
+        "icra.height_um=12",
+        "--set",
+        "icra.hold_s=2",
+    )
     assert m["seeds"] == 2 and set(m["trajectories"]) == {"I", "A"}
     for entry in m["trajectories"].values():
         for k in ("mean_error_um", "max_error_um", "contact_rate", "min_s"):
@@ -52,15 +67,29 @@ def test_icra_tiny(tmp_path):
 
 
 def test_track_compare_tiny(tmp_path):
-    out, m = run(tmp_path, "configs/traj.toml", "--set", "trajectory.height_um=12",
-                 "--set", "trajectory.hold_s=2")
+    out, m = run(
+        tmp_path,
+        "configs/traj.toml",
+        "--set",
+        "trajectory.height_um=12",
+        "--set",
+        "trajectory.hold_s=2",
+    )
     assert set(m["controllers"]) == {"adaptive_qp", "p"}
     assert (out / "tracking.png").is_file()
 
 
 def test_table2_tiny(tmp_path):
-    out, m = run(tmp_path, "configs/table2.toml", "--set", "table2.radii_um=[25.0]",
-                 "--set", "table2.lams=[1.0, 5.0]", "--set", "table2.turns=0.1")
+    out, m = run(
+        tmp_path,
+        "configs/table2.toml",
+        "--set",
+        "table2.radii_um=[25.0]",
+        "--set",
+        "table2.lams=[1.0, 5.0]",
+        "--set",
+        "table2.turns=0.1",
+    )
     assert len(m["mean_rel_error_pct"]) == 1 and len(m["mean_rel_error_pct"][0]) == 2
     assert (out / "table2.png").is_file()
 
@@ -90,8 +119,19 @@ def test_missing_config_file(tmp_path, capsys):
 
 def test_collect_command(tmp_path):
     out = tmp_path / "data.csv"
-    rc = cli.main(["collect", "--out", str(out), "--set", "plant.kind=quasi_static",
-                   "--set", "collect.n_tracks=2", "--set", "collect.track_duration_s=20"])
+    rc = cli.main(
+        [
+            "collect",
+            "--out",
+            str(out),
+            "--set",
+            "plant.kind=quasi_static",
+            "--set",
+            "collect.n_tracks=2",
+            "--set",
+            "collect.track_duration_s=20",
+        ]
+    )
     assert rc == 0
     from jaxpush import data
 

@@ -19,8 +19,11 @@ def test_safe_at_zero_values_and_gradients():
     z = jnp.zeros(2)
     assert np.allclose(G.rot(z), np.eye(2))
     assert G.normalized_distance(z, 5.0, 5.0) == 0.0
-    for f in (lambda x: G.rot(x).sum(), lambda x: G.normalized_distance(x, 5.0, 5.0),
-              lambda x: G.unit(x).sum()):
+    for f in (
+        lambda x: G.rot(x).sum(),
+        lambda x: G.normalized_distance(x, 5.0, 5.0),
+        lambda x: G.unit(x).sum(),
+    ):
         g = jax.grad(f)(z)
         assert np.all(np.isfinite(g))
 

@@ -87,7 +87,9 @@ MODULES = sorted(PKG.rglob("*.py"))
 
 
 def test_every_module_has_a_layer():
-    missing = [module_name(p) for p in MODULES if module_name(p) not in LAYERS | dict.fromkeys(NEUTRAL)]
+    missing = [
+        module_name(p) for p in MODULES if module_name(p) not in LAYERS | dict.fromkeys(NEUTRAL)
+    ]
     assert not missing, f"modules without a layer in DESIGN.md §2: {missing}"
 
 
@@ -102,7 +104,9 @@ def test_imports_go_downward(path):
         if target is None or target == me:
             continue
         if LAYERS[target] >= LAYERS[me]:
-            errors.append(f"{path.name}:{line} imports {target} (L{LAYERS[target]}) from L{LAYERS[me]}")
+            errors.append(
+                f"{path.name}:{line} imports {target} (L{LAYERS[target]}) from L{LAYERS[me]}"
+            )
         if me.startswith("jaxpush.sim.") and target in SIM_FORBIDDEN:
             errors.append(f"{path.name}:{line}: the simulator must not import {target}")
         if me == "jaxpush.control" and target.startswith("jaxpush.sim"):

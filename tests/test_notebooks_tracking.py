@@ -21,10 +21,15 @@ def test_tracking_notebook_executes():
     env_before = os.environ.get("MPLBACKEND")
     os.environ["MPLBACKEND"] = "Agg"
     try:
-        NotebookClient(nb, timeout=900, kernel_name="python3",
-                       resources={"metadata": {"path": str(ROOT)}}).execute()
+        NotebookClient(
+            nb, timeout=900, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}
+        ).execute()
     finally:
         if env_before is None:
             os.environ.pop("MPLBACKEND", None)
-    assert any("mean path error" in str(o) or o.get("output_type") == "display_data"
-               for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", []))
+    assert any(
+        "mean path error" in str(o) or o.get("output_type") == "display_data"
+        for c in nb.cells
+        if c.cell_type == "code"
+        for o in c.get("outputs", [])
+    )
