@@ -19,12 +19,6 @@ from experiments import pipeline as PL
 from experiments.common import Progress, fmt_pm, markdown_table, mean_std, write_text
 from jaxpush import plots, trajectories
 from jaxpush.config import ConfigError
-from jaxpush.control import ControlConfig
-from jaxpush.fit import FitConfig
-from jaxpush.model import ModelConfig
-from jaxpush.sim import camera as cam
-from jaxpush.sim import collect as col
-from jaxpush.sim import plant as pl
 
 PAPER = {"C": {"mean_error_um": 0.4}, "A": {"max_error_um": 7.3}}
 
@@ -60,14 +54,8 @@ class IcraSection:
 
 
 @dataclasses.dataclass(frozen=True)
-class Config:
+class Config(PL.LearnAndTrack):
     experiment: PL.ExperimentSection = PL.ExperimentSection(name="icra")
-    plant: pl.PlantConfig = pl.PlantConfig(kind="full")
-    camera: cam.CameraConfig = cam.CameraConfig(frame_rate_hz=10.0)
-    collect: col.CollectConfig = col.CollectConfig()
-    model: ModelConfig = ModelConfig()
-    fit: FitConfig = FitConfig(speed_floor_um_s=0.1)
-    control: ControlConfig = ControlConfig()
     icra: IcraSection = IcraSection()
 
 

@@ -19,12 +19,16 @@ import numpy as np
 from experiments.common import Progress
 from jaxpush import control, data, fit, model, trajectories
 from jaxpush.config import ConfigError
+from jaxpush.control import ControlConfig
+from jaxpush.fit import FitConfig
+from jaxpush.model import ModelConfig
 from jaxpush.sim import camera as cam
 from jaxpush.sim import collect as col
 from jaxpush.sim import plant as pl
 from jaxpush.sim import rollout as ro
 
 __all__ = [
+    "LearnAndTrack",
     "learn",
     "episode_metrics",
     "summarize",
@@ -57,6 +61,20 @@ class ExperimentSection:
     @property
     def seed_list(self) -> list[int]:
         return list(range(self.seed, self.seed + self.seeds))
+
+
+@dataclasses.dataclass(frozen=True)
+class LearnAndTrack:
+    """The sections every learn-then-track experiment shares; experiments subclass it,
+    redeclare ``experiment`` with their name and add their own section."""
+
+    experiment: ExperimentSection = ExperimentSection()
+    plant: pl.PlantConfig = pl.PlantConfig(kind="full")
+    camera: cam.CameraConfig = cam.CameraConfig(frame_rate_hz=10.0)
+    collect: col.CollectConfig = col.CollectConfig()
+    model: ModelConfig = ModelConfig()
+    fit: FitConfig = FitConfig(speed_floor_um_s=0.1)
+    control: ControlConfig = ControlConfig()
 
 
 @dataclasses.dataclass(frozen=True)

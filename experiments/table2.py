@@ -14,12 +14,6 @@ from experiments import pipeline as PL
 from experiments.common import Progress, markdown_table, write_text
 from jaxpush import plots, trajectories
 from jaxpush.config import ConfigError
-from jaxpush.control import ControlConfig
-from jaxpush.fit import FitConfig
-from jaxpush.model import ModelConfig
-from jaxpush.sim import camera as cam
-from jaxpush.sim import collect as col
-from jaxpush.sim import plant as pl
 
 # Paper Table II, mean relative error in % (rows: radius 25, 50, 75 µm; columns λ = 1, 2, 5).
 PAPER = {25.0: (5.77, 2.39, 1.83), 50.0: (0.626, 0.378, 0.409), 75.0: (0.192, 0.186, 0.188)}
@@ -47,14 +41,8 @@ class Table2Section:
 
 
 @dataclasses.dataclass(frozen=True)
-class Config:
+class Config(PL.LearnAndTrack):
     experiment: PL.ExperimentSection = PL.ExperimentSection(name="table2")
-    plant: pl.PlantConfig = pl.PlantConfig(kind="full")
-    camera: cam.CameraConfig = cam.CameraConfig(frame_rate_hz=10.0)
-    collect: col.CollectConfig = col.CollectConfig()
-    model: ModelConfig = ModelConfig()
-    fit: FitConfig = FitConfig(speed_floor_um_s=0.1)
-    control: ControlConfig = ControlConfig()
     table2: Table2Section = Table2Section()
 
 
