@@ -73,9 +73,11 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     for L in ic.letters:
         tr = trajectories.letter(L, ic.speed_um_s, dt, ic.height_um, hold_s=ic.hold_s)
         r = PL.track(ctrl, n, plant, params, camera, tr, la, xr, seeds, ic.record_every)
-        entry = PL.summarize(PL.episode_metrics(r))
+        per_seed = PL.episode_metrics(r)
+        entry = PL.summarize(per_seed)
         out[L] = entry
-        panels[f'"{L}"  mean {entry["mean_error_um"]:.2f} µm'] = (tr.x, r["x_u"][0], r["x_a"][0])
+        title = f'"{L}"  mean {per_seed["mean_error_um"][0]:.2f} µm'
+        panels[title] = (tr.x, r["x_u"][0], r["x_a"][0])
         bar.update(note=f"{L}: {entry['mean_error_um']:.2f} µm")
 
     e_u, e_u_sd = mean_std([e.e_u for e in etests])

@@ -301,9 +301,10 @@ def episode_metrics(r: dict) -> dict[str, np.ndarray]:
 
 
 def summarize(per_seed: dict[str, np.ndarray]) -> dict[str, float]:
-    """{name: mean, name_std: std} over seeds."""
+    """{name: mean, name_std: std, name_per_seed: [...]} over seeds."""
     out = {}
     for k, v in per_seed.items():
         v = np.asarray(v, float)
         out[k], out[k + "_std"] = float(v.mean()), float(v.std())
+        out[k + "_per_seed"] = v.tolist()
     return out

@@ -77,7 +77,7 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
         out[kind]["contact_step_first_s"] = (
             float(r["contact_step"][r["contact"]].min() * dt) if r["contact"].any() else None
         )
-        title = f"{LABEL[kind]}: mean {out[kind]['mean_error_um']:.2f} µm"
+        title = f"{LABEL[kind]}: mean {per_seed['mean_error_um'][0]:.2f} µm"
         if r["contact"][0]:
             title += ", contact"
         panels[title] = (traj.x, r["x_u"][0], r["x_a"][0])
