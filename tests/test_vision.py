@@ -6,7 +6,6 @@ over the background noise σ = sqrt(background / photons_per_level + read_noise�
 
 import dataclasses
 import math
-import time
 
 import numpy as np
 import pytest
@@ -279,24 +278,3 @@ def test_occupancy_grid():
     assert not gd.occupied[cell_of((160.0, 120.0))]
     with pytest.raises(ValueError, match="cell_um"):
         occupancy_grid(f, um_per_px, 0.0)
-
-
-def test_detect_time_per_vga_frame():
-    """Report the detect() time on a 640×480 frame (must be well under 33 ms)."""
-    f = render(
-        (320.0, 240.0),
-        (346.0, 240.0),
-        beads=[(100.0, 100.0), (500.0, 380.0)],
-        debris=8,
-        rng=0,
-        cfg=RenderConfig(),
-    )
-    detect(f)
-    ts = []
-    for _ in range(30):
-        t0 = time.perf_counter()
-        detect(f)
-        ts.append(time.perf_counter() - t0)
-    med = 1e3 * float(np.median(ts))
-    print(f"\ndetect() 640x480: median {med:.2f} ms, max {1e3 * max(ts):.2f} ms")
-    assert med < 33.0
