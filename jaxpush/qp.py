@@ -282,17 +282,30 @@ def solve_disk_halfplane(
     lo0 = jnp.maximum(cen / r - lam2, 0)
     hi0 = jnp.maximum(cen / r - lam1_e, lo0)
 
+    # The loop body is written so that XLA's CPU backend emits it as one fused kernel
+    # (plus the loop counter):
+    # the carry (μ, lo, hi) is one length-3 array, and every expensive op (√, ÷) has a
+    # single consumer — XLA will not duplicate those into several consumers, so each
+    # extra use would cut the body into another kernel launch per iteration. Hence the
+    # sign of ψ is taken without a square root (D ≥ 0 on the bracket, so ψ ≤ 0 ⇔
+    # (D·u_max)² ≤ ‖w‖²) and the step is ψ/ψ′ = (D − ‖w‖/u_max)/((2μ + tr) − D (w·c_e)/‖w‖²)
+    # with no zero guard: ψ′ = 0 or w = 0 give ±inf/NaN, which the bracket test rejects
+    # in favour of bisection. The loop runs under stop_gradient.
     def newton(_, carry):
-        mu, lo, hi = carry
-        f, df = psi(mu)
-        lo = jnp.where(f <= 0, mu, lo)
-        hi = jnp.where(f >= 0, mu, hi)
-        step = mu - _div(f, df, jnp.inf)
+        mu, lo, hi = carry[0], carry[1], carry[2]
+        w0_, w1_ = w00 + mu * ce0, w01 + mu * ce1
+        q = w0_ * w0_ + w1_ * w1_
+        D = mu * mu + tr_e * mu + det_e
+        Dr2 = (D * r) * (D * r)
+        lo = jnp.where(Dr2 <= q, mu, lo)
+        hi = jnp.where(Dr2 >= q, mu, hi)
+        step = mu - (D - jnp.sqrt(q) / r) / ((2 * mu + tr_e) - D * (w0_ * ce0 + w1_ * ce1) / q)
         mu = jnp.where((step >= lo) & (step <= hi), step, 0.5 * (lo + hi))
-        return mu, lo, hi
+        return jnp.stack([mu, lo, hi])
 
     lo_s, hi_s = jax.lax.stop_gradient(lo0), jax.lax.stop_gradient(hi0)
-    mu_s, _, _ = jax.lax.fori_loop(0, newton_steps, newton, (lo_s, lo_s, hi_s), unroll=unroll)
+    carry0 = jnp.stack([lo_s, lo_s, hi_s])
+    mu_s = jax.lax.fori_loop(0, newton_steps, newton, carry0, unroll=unroll)[0]
     mu_s = jax.lax.stop_gradient(jnp.where(interior, lo0, mu_s))
     # one differentiable Newton step on the stopped root: the implicit-function gradient
     f, df = psi(mu_s)
