@@ -376,6 +376,8 @@ def _min(x: Float[Array, "..."]) -> Scalar:
 
 
 def _polygon_sdf(m: ObstacleMap, p: Vec2) -> Scalar:
+    if m.polygons.shape[-3] == 0:  # static: no polygon capacity, keep the program small
+        return jnp.full((), jnp.inf, p.dtype)
     a = m.polygons
     b = jnp.roll(a, -1, axis=1)
     ab = b - a
@@ -393,6 +395,8 @@ def _polygon_sdf(m: ObstacleMap, p: Vec2) -> Scalar:
 
 def _grid_sdf(m: ObstacleMap, p: Vec2) -> Scalar:
     H, W = m.grid_dist.shape
+    if H == W == 1:  # static: no grid (or a 1-px one); interpolation is the constant
+        return jnp.where(m.grid_mask, jnp.asarray(m.grid_dist)[0, 0] - m.grid_scale, jnp.inf)
     f = (p - m.grid_origin) / m.grid_scale - 0.5  # fractional (col, row) of cell centres
     col = jnp.clip(f[0], 0, W - 1)
     row = jnp.clip(f[1], 0, H - 1)
@@ -402,7 +406,7 @@ def _grid_sdf(m: ObstacleMap, p: Vec2) -> Scalar:
     r1 = jnp.minimum(r0 + 1, H - 1)
     wc = col - c0
     wr = row - r0
-    g = m.grid_dist
+    g = jnp.asarray(m.grid_dist)  # a NumPy leaf cannot be indexed by tracers
     v = (1 - wr) * ((1 - wc) * g[r0, c0] + wc * g[r0, c1]) + wr * (
         (1 - wc) * g[r1, c0] + wc * g[r1, c1]
     )

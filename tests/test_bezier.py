@@ -13,12 +13,22 @@ def _ctrl(key, q, dtype=jnp.float64):
     return jr.uniform(key, (q + 1, 2), dtype, -1.0, 1.0)
 
 
+@jax.jit
+def _both(ctrl, t):
+    """de Casteljau and the Bernstein formula at every t (one compile per degree)."""
+    a = jax.vmap(lambda tt: bz.de_casteljau(ctrl, tt))(t)
+    b = jax.vmap(lambda tt: bz.bezier_bernstein(ctrl, tt))(t)
+    return a, b
+
+
+_blend = jax.jit(bz.corner_blend)
+_resample = jax.jit(bz.resample_arclength, static_argnums=(1, 2))
+
+
 @pytest.mark.parametrize("q", [0, 1, 2, 3, 5, 8])
 def test_de_casteljau_matches_bernstein_low_degree(x64, key, q):
     ctrl = _ctrl(key, q)
-    t = jnp.linspace(0.0, 1.0, 41)
-    a = jax.vmap(lambda tt: bz.de_casteljau(ctrl, tt))(t)
-    b = jax.vmap(lambda tt: bz.bezier_bernstein(ctrl, tt))(t)
+    a, b = _both(ctrl, jnp.linspace(0.0, 1.0, 41))
     np.testing.assert_allclose(a, b, rtol=0, atol=1e-13)
     np.testing.assert_allclose(a[0], ctrl[0], atol=1e-15)
     np.testing.assert_allclose(a[-1], ctrl[-1], atol=1e-15)
@@ -26,11 +36,11 @@ def test_de_casteljau_matches_bernstein_low_degree(x64, key, q):
 
 
 def test_bernstein_basis_partition_of_unity(x64):
+    t = jnp.array([0.0, 0.3, 1.0])
     for q in (1, 4, 10):
-        for t in (0.0, 0.3, 1.0):
-            b = bz.bernstein_basis(q, jnp.asarray(t))
-            assert float(jnp.sum(b)) == pytest.approx(1.0, abs=1e-14)
-            assert bool(jnp.all(b >= 0))
+        b = np.asarray(jax.jit(jax.vmap(lambda tt, q=q: bz.bernstein_basis(q, tt)))(t))
+        np.testing.assert_allclose(b.sum(axis=1), 1.0, atol=1e-14)
+        assert np.all(b >= 0)
 
 
 @pytest.mark.parametrize("q", [50, 200])
@@ -59,23 +69,26 @@ def test_bernstein_overflows_in_float32_at_high_degree(key):
 
 def test_derivatives_match_autodiff(x64, key):
     ctrl = _ctrl(key, 6)
-    for t in (0.0, 0.37, 1.0):
-        _, d1, d2 = bz.bezier_derivatives(ctrl, t)
-        f = lambda tt: bz.de_casteljau(ctrl, tt)  # noqa: E731
-        np.testing.assert_allclose(d1, jax.jacfwd(f)(jnp.asarray(t)), atol=1e-12)
-        np.testing.assert_allclose(d2, jax.jacfwd(jax.jacfwd(f))(jnp.asarray(t)), atol=1e-10)
+
+    @jax.jit
+    def both(c, t):
+        f = lambda tt: bz.de_casteljau(c, tt)  # noqa: E731
+        _, d1, d2 = jax.vmap(lambda tt: bz.bezier_derivatives(c, tt))(t)
+        return d1, d2, jax.vmap(jax.jacfwd(f))(t), jax.vmap(jax.jacfwd(jax.jacfwd(f)))(t)
+
+    d1, d2, a1, a2 = both(ctrl, jnp.array([0.0, 0.37, 1.0]))
+    np.testing.assert_allclose(d1, a1, atol=1e-12)
+    np.testing.assert_allclose(d2, a2, atol=1e-10)
 
 
 def test_split_halves_reproduce_curve(x64, key):
     ctrl = _ctrl(key, 5)
-    left, right = bz.split(ctrl, 0.3)
-    for s in (0.0, 0.25, 0.8, 1.0):
-        np.testing.assert_allclose(
-            bz.de_casteljau(left, s), bz.de_casteljau(ctrl, 0.3 * s), atol=1e-14
-        )
-        np.testing.assert_allclose(
-            bz.de_casteljau(right, s), bz.de_casteljau(ctrl, 0.3 + 0.7 * s), atol=1e-14
-        )
+    left, right = jax.jit(bz.split)(ctrl, 0.3)
+    s = jnp.array([0.0, 0.25, 0.8, 1.0])
+    ev = _piece_fn(bz.de_casteljau)
+    whole = ev(ctrl[None], jnp.concatenate([0.3 * s, 0.3 + 0.7 * s]))[0]
+    np.testing.assert_allclose(ev(left[None], s)[0], whole[:4], atol=1e-14)
+    np.testing.assert_allclose(ev(right[None], s)[0], whole[4:], atol=1e-14)
 
 
 def test_curvature_of_parabola_exact(x64):
@@ -83,10 +96,11 @@ def test_curvature_of_parabola_exact(x64):
     a = 0.7
     # y = a x² on x ∈ [−1, 1]: control points (−1, a), (0, −a), (1, a)
     ctrl = jnp.array([[-1.0, a], [0.0, -a], [1.0, a]])
-    for t in (0.0, 0.2, 0.5, 0.9):
-        x = 2 * t - 1
-        want = 2 * a / (1 + 4 * a * a * x * x) ** 1.5
-        assert float(bz.bezier_curvature(ctrl, t)) == pytest.approx(want, rel=1e-12)
+    t = np.array([0.0, 0.2, 0.5, 0.9])
+    x = 2 * t - 1
+    want = 2 * a / (1 + 4 * a * a * x * x) ** 1.5
+    got = _piece_fn(bz.bezier_curvature)(ctrl[None], jnp.asarray(t))[0]
+    np.testing.assert_allclose(got, want, rtol=1e-12)
 
 
 def test_curvature_of_circle_and_line(x64):
@@ -112,7 +126,7 @@ def test_curvature_of_circle_and_line(x64):
     kl = _piece_fn(bz.bezier_curvature)(line[None], tt)[0]
     np.testing.assert_allclose(kl, 0.0, atol=1e-12)
     # stationary (degenerate) curve: defined as 0, finite
-    assert float(bz.bezier_curvature(jnp.ones((4, 2)), 0.5)) == 0.0
+    assert float(_piece_fn(bz.bezier_curvature)(jnp.ones((1, 4, 2)), tt)[0, 0]) == 0.0
 
 
 _PIECE_FNS = {}
@@ -134,57 +148,61 @@ def _zigzag(dtype=jnp.float64):
 def test_corner_blend_continuity_g2_and_hull(x64):
     w, n = _zigzag()
     cut = jnp.full((w.shape[0],), 0.5)
-    path = bz.corner_blend(w, n, cut)
-    S = path.ctrl.shape[0]
+    path = _blend(w, n, cut)
+    ctrl, w = np.asarray(path.ctrl), np.asarray(w)
+    S = ctrl.shape[0]
     assert S == 2 * w.shape[0] - 1
     # C0 joins
-    np.testing.assert_allclose(path.ctrl[1:, 0], path.ctrl[:-1, -1], atol=1e-12)
+    np.testing.assert_allclose(ctrl[1:, 0], ctrl[:-1, -1], atol=1e-12)
     # start at the first waypoint, end (and padding) at the last
-    np.testing.assert_allclose(path.ctrl[0, 0], w[0], atol=0)
+    np.testing.assert_allclose(ctrl[0, 0], w[0], atol=0)
     np.testing.assert_allclose(
-        path.ctrl[2 * n - 2 :].reshape(-1, 2),
+        ctrl[2 * n - 2 :].reshape(-1, 2),
         np.broadcast_to(w[n - 1], (6 * (S - 2 * n + 2), 2)),
         atol=1e-12,
     )
     # G2: curvature 0 at every piece end (corners start/end on straight lines)
     ends = jnp.array([0.0, 1.0])
     k_end = _piece_fn(bz.bezier_curvature)(path.ctrl, ends)
-    assert float(jnp.max(jnp.abs(k_end))) < 1e-9
+    assert float(np.max(np.abs(k_end))) < 1e-9
     # G1: unit tangents agree at joins of non-degenerate pieces
-    d_end = _piece_fn(lambda c, t: bz.bezier_derivatives(c, t)[1])(path.ctrl, ends)  # (S, 2, 2)
+    d_end = np.asarray(_piece_fn(lambda c, t: bz.bezier_derivatives(c, t)[1])(path.ctrl, ends))
     da, db = d_end[:-1, 1], d_end[1:, 0]
-    na, nb = jnp.linalg.norm(da, axis=1), jnp.linalg.norm(db, axis=1)
+    na, nb = np.linalg.norm(da, axis=1), np.linalg.norm(db, axis=1)
     ok = (na > 1e-9) & (nb > 1e-9)
     assert int(ok.sum()) >= n - 1
-    cos = jnp.sum(da * db, axis=1) / jnp.where(ok, na * nb, 1.0)
+    cos = np.sum(da * db, axis=1) / np.where(ok, na * nb, 1.0)
     np.testing.assert_allclose(cos[ok], 1.0, atol=1e-12)
     # each corner lies in its triangle (A, W, B): barycentric coordinates ≥ 0
     t = jnp.linspace(0, 1, 50)
-    all_pts = _piece_fn(bz.de_casteljau)(path.ctrl, t)
+    all_pts = np.asarray(_piece_fn(bz.de_casteljau)(path.ctrl, t))
     for i in range(1, n - 1):
-        c = path.ctrl[2 * i]
+        c = ctrl[2 * i]
         A, B, W = c[0], c[-1], w[i]
-        M = jnp.stack([A - W, B - W], axis=1)
+        M = np.stack([A - W, B - W], axis=1)
         pts = all_pts[2 * i]
-        lam = jnp.linalg.solve(M, (pts - W[None, :]).T)
-        assert bool(jnp.all(lam >= -1e-12)) and bool(jnp.all(lam.sum(0) <= 1 + 1e-12))
+        lam = np.linalg.solve(M, (pts - W[None, :]).T)
+        assert np.all(lam >= -1e-12) and np.all(lam.sum(0) <= 1 + 1e-12)
 
 
 def test_corner_blend_zero_cut_is_the_polyline(x64):
     w, n = _zigzag()
-    path = bz.corner_blend(w, n, jnp.zeros((w.shape[0],)))
-    pts = bz.sample_pieces(path, 9).reshape(-1, 2)
+    path = _blend(w, n, jnp.zeros((w.shape[0],)))
+    pts = np.asarray(jax.jit(bz.sample_pieces, static_argnums=1)(path, 9)).reshape(-1, 2)
     # distance of every sample to the polyline is 0
+    w = np.asarray(w)
     a, b = w[: n - 1], w[1:n]
     ab = b - a
-    tt = jnp.einsum("pkd,kd->pk", pts[:, None, :] - a[None], ab) / jnp.sum(ab * ab, 1)[None, :]
-    tt = jnp.clip(tt, 0, 1)
-    d = jnp.min(
-        jnp.linalg.norm(pts[:, None, :] - (a[None] + tt[..., None] * ab[None]), axis=-1), axis=1
+    tt = np.einsum("pkd,kd->pk", pts[:, None, :] - a[None], ab) / np.sum(ab * ab, 1)[None, :]
+    tt = np.clip(tt, 0, 1)
+    d = np.min(
+        np.linalg.norm(pts[:, None, :] - (a[None] + tt[..., None] * ab[None]), axis=-1), axis=1
     )
-    assert float(jnp.max(d)) < 1e-12
+    assert float(np.max(d)) < 1e-12
     np.testing.assert_allclose(
-        bz.path_length(path), jnp.sum(jnp.linalg.norm(ab, axis=1)), rtol=1e-12
+        jax.jit(bz.path_length, static_argnums=1)(path, 32),
+        np.sum(np.linalg.norm(ab, axis=1)),
+        rtol=1e-12,
     )
 
 
@@ -193,36 +211,38 @@ def test_corner_peak_curvature_bound(x64):
     for deg in (10, 45, 90, 120):
         phi = np.deg2rad(deg)
         w = jnp.array([[-10.0, 0.0], [0.0, 0.0], [10 * np.cos(phi), 10 * np.sin(phi)]])
-        path = bz.corner_blend(w, 3, jnp.full((3,), 0.5))
+        path = _blend(w, 3, jnp.full((3,), 0.5))
         d = 5.0
-        k = jnp.abs(_piece_fn(bz.bezier_curvature)(path.ctrl[2:3], jnp.linspace(0, 1, 2001)))
-        ratio = float(jnp.max(k)) / (np.tan(phi / 2) / d)
+        k = np.abs(_piece_fn(bz.bezier_curvature)(path.ctrl[2:3], jnp.linspace(0, 1, 2001)))
+        ratio = float(np.max(k)) / (np.tan(phi / 2) / d)
         assert 1.1 < ratio < 1.5, (deg, ratio)
 
 
 def test_resample_arclength_uniform(x64):
     # non-uniformly parametrized straight line: exact length, equal spacing
     line = bz.BezierPath(jnp.array([[[0.0, 0.0], [0.1, 0.0], [0.2, 0.0], [9.0, 0.0]]]))
-    u, pts, s = bz.resample_arclength(line, 11, m=64)
+    u, pts, s = _resample(line, 11, 64)
     np.testing.assert_allclose(s[-1], 9.0, rtol=1e-12)
     # linear inversion of s(u) between table samples (Δu = 1/63): error ≤ Δu²/8 · max|s''|
-    dd = jax.vmap(lambda t: bz.bezier_derivatives(line.ctrl[0], t)[2])(jnp.linspace(0, 1, 201))
-    tol = (1 / 63) ** 2 / 8 * float(jnp.max(jnp.abs(dd[:, 0])))
-    np.testing.assert_allclose(pts[:, 0], jnp.linspace(0, 9, 11), atol=tol)
+    d2 = _piece_fn(lambda c, t: bz.bezier_derivatives(c, t)[2])
+    dd = d2(line.ctrl, jnp.linspace(0, 1, 201))[0]
+    tol = (1 / 63) ** 2 / 8 * float(np.max(np.abs(dd[:, 0])))
+    np.testing.assert_allclose(pts[:, 0], np.linspace(0, 9, 11), atol=tol)
     # corner path: spacing uniform to the chord table's accuracy, points on the curve
     w, n = _zigzag()
-    path = bz.corner_blend(w, n, jnp.full((w.shape[0],), 0.5))
-    u, pts, s = bz.resample_arclength(path, 200, m=64)
-    gaps = jnp.linalg.norm(pts[1:] - pts[:-1], axis=1)
+    path = _blend(w, n, jnp.full((w.shape[0],), 0.5))
+    u, pts, s = (np.asarray(x) for x in _resample(path, 200, 64))
+    gaps = np.linalg.norm(pts[1:] - pts[:-1], axis=1)
     h = float(s[1] - s[0])
-    dd = _piece_fn(lambda c, t: bz.bezier_derivatives(c, t)[2])(path.ctrl, jnp.linspace(0, 1, 201))
-    tol = 2 * (1 / 63) ** 2 / 8 * float(jnp.max(jnp.linalg.norm(dd, axis=-1)))  # two ends
-    assert float(jnp.max(jnp.abs(gaps - h))) < tol
+    dd = d2(path.ctrl, jnp.linspace(0, 1, 201))
+    tol = 2 * (1 / 63) ** 2 / 8 * float(np.max(np.linalg.norm(dd, axis=-1)))  # two ends
+    assert float(np.max(np.abs(gaps - h))) < tol
     np.testing.assert_allclose(pts[0], w[0], atol=1e-12)
     np.testing.assert_allclose(pts[-1], w[n - 1], atol=1e-9)
-    np.testing.assert_allclose(jax.vmap(lambda uu: bz.path_eval(path, uu))(u), pts, atol=1e-12)
+    on_curve = jax.jit(jax.vmap(bz.path_eval, in_axes=(None, 0)))(path, u)
+    np.testing.assert_allclose(on_curve, pts, atol=1e-12)
     # monotone parameters: no back-tracking through degenerate pieces
-    assert bool(jnp.all(jnp.diff(u) >= 0))
+    assert np.all(np.diff(u) >= 0)
 
 
 def test_zero_length_path_resample_is_finite():

@@ -330,7 +330,9 @@ def test_random_map_respects_keep_out(maps):
 
 def test_path_to_references_constant_speed(x64):
     s = np.linspace(0, 1, 50)[:, None]
-    path = jnp.asarray(np.concatenate([s * [[30.0, 0.0]], np.array([[30.0, 0.0]]) + s * [[0.0, 40.0]]]))
+    path = jnp.asarray(
+        np.concatenate([s * [[30.0, 0.0]], np.array([[30.0, 0.0]]) + s * [[0.0, 40.0]]])
+    )
     ref = P.path_to_references(path, speed_um_s=5.0, dt=0.1)  # default length (host)
     T = int(np.ceil(70.0 / 0.5)) + 1
     assert ref.x_des.shape == (T, 2) and ref.v_des.shape == (T, 2)
