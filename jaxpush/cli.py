@@ -110,6 +110,14 @@ def _bench(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="tiny sizes (smoke test)")
 
 
+@_command("plan", "plan an object path on a map (discs and/or an image)",
+          "experiments.plan_cli:cli_plan")
+def _plan(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", help="TOML with [plan] and [map] sections")
+    p.add_argument("--out", required=True, help="output directory")
+    _overrides(p)
+
+
 def _build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="jaxpush",
