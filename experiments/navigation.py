@@ -51,12 +51,6 @@ from experiments.common import Progress, fmt, fmt_pm, markdown_table, write_text
 from jaxpush import plan as P
 from jaxpush import plots, trajectories
 from jaxpush.config import ConfigError
-from jaxpush.control import ControlConfig
-from jaxpush.fit import FitConfig
-from jaxpush.model import ModelConfig
-from jaxpush.sim import camera as cam
-from jaxpush.sim import collect as col
-from jaxpush.sim import plant as pl
 
 METHODS = ("co_rrt", "non_smooth", "rrt")
 LABEL = {"co_rrt": "CO-RRT", "non_smooth": "Non-smooth", "rrt": "RRT"}
@@ -126,14 +120,8 @@ class NavigationSection:
 
 
 @dataclasses.dataclass(frozen=True)
-class Config:
+class Config(PL.LearnAndTrack):
     experiment: PL.ExperimentSection = PL.ExperimentSection(name="navigation", seeds=4)
-    plant: pl.PlantConfig = pl.PlantConfig(kind="full")
-    camera: cam.CameraConfig = cam.CameraConfig(frame_rate_hz=10.0)
-    collect: col.CollectConfig = col.CollectConfig()
-    model: ModelConfig = ModelConfig()
-    fit: FitConfig = FitConfig(speed_floor_um_s=0.1)
-    control: ControlConfig = ControlConfig()
     plan: P.PlannerConfig = P.PlannerConfig(clearance_um=10.0)
     navigation: NavigationSection = NavigationSection()
 

@@ -12,21 +12,10 @@ from experiments import plan_cli
 from jaxpush import cli
 from jaxpush.config import ConfigError
 
+from .test_experiments import TINY as TINY_LEARN
+
 TINY = [
-    "--seeds",
-    "2",
-    "--set",
-    "plant.kind=quasi_static",
-    "--set",
-    "collect.n_tracks=3",
-    "--set",
-    "collect.track_duration_s=40",
-    "--set",
-    "fit.steps=200",
-    "--set",
-    "fit.chunk=100",
-    "--set",
-    "model.neurons=8",
+    *TINY_LEARN,
     "--set",
     "plan.capacity=128",
     "--set",
