@@ -9,25 +9,30 @@ import pytest
 from jaxpush import config
 from jaxpush.sim import camera as cam
 
+N_FRAMES = 20000  # one frame count for every test: one compile per latency
 
-def _frames(params, n, key):
-    x_a, x_u = jnp.array([1.0, 2.0]), jnp.array([30.0, -4.0])
-    st = cam.camera_init(params, 0.0, x_a, x_u)
 
+@jax.jit
+def _scan_frames(params, st, x_a, x_u, key):
     def body(st, xs):
         t, k = xs
         obs, frame, st = cam.observe(params, st, t, x_a, x_u, k)
         return st, (obs, frame)
 
-    ts = jnp.arange(1, n + 1) * params.period
-    _, (obs, frames) = jax.jit(lambda st: jax.lax.scan(body, st, (ts, jr.split(key, n))))(st)
+    ts = jnp.arange(1, N_FRAMES + 1) * params.period
+    return jax.lax.scan(body, st, (ts, jr.split(key, N_FRAMES)))[1]
+
+
+def _frames(params, key):
+    x_a, x_u = jnp.array([1.0, 2.0]), jnp.array([30.0, -4.0])
+    obs, frames = _scan_frames(params, cam.camera_init(params, 0.0, x_a, x_u), x_a, x_u, key)
     return x_a, x_u, obs, frames
 
 
 def test_noise_and_dropout_statistics(key):
     p = cam.CameraParams(noise_px=2.0, pixel_um=0.25, dropout=0.2, latency_frames=0)
-    n = 20000
-    x_a, x_u, obs, frames = _frames(p, n, key)
+    n = N_FRAMES
+    x_a, x_u, obs, frames = _frames(p, key)
     valid = np.asarray(frames.valid)
     rate = 1 - valid.mean()
     assert abs(rate - 0.2) < 4 * np.sqrt(0.2 * 0.8 / n)
@@ -45,7 +50,7 @@ def test_noise_and_dropout_statistics(key):
 @pytest.mark.parametrize("latency", [0, 1, 3])
 def test_latency_delivers_old_frames(key, latency):
     p = cam.CameraParams(latency_frames=latency)
-    _, _, obs, frames = _frames(p, 50, key)
+    _, _, obs, frames = _frames(p, key)
     if latency == 0:
         np.testing.assert_array_equal(np.asarray(obs.x_u), np.asarray(frames.x_u))
     else:

@@ -9,6 +9,9 @@ from jaxpush.sim.hydro import rpb_mobility, self_mobility_wall
 
 A, ETA = 1.0, 1.0
 
+# One compiled mobility per shape for the whole module (radius and viscosity traced).
+_rpb = jax.jit(rpb_mobility)
+
 
 def _random_configs(rng, n_bodies, count):
     """Spheres above the wall (h ≥ 1.05 a) and pairwise separated (≥ 2.05 a)."""
@@ -30,9 +33,8 @@ def _random_configs(rng, n_bodies, count):
 @pytest.mark.parametrize("n_bodies", [1, 2, 3])
 def test_symmetric_positive_definite(x64, n_bodies):
     rng = np.random.default_rng(n_bodies)
-    f = jax.jit(lambda p: rpb_mobility(p, A, ETA))
     for p in _random_configs(rng, n_bodies, 50):
-        m = np.asarray(f(jnp.asarray(p)))
+        m = np.asarray(_rpb(jnp.asarray(p), A, ETA))
         assert m.shape == (6 * n_bodies, 6 * n_bodies)
         np.testing.assert_allclose(m, m.T, rtol=0, atol=1e-13 * np.abs(m).max())
         assert np.linalg.eigvalsh(m).min() > 0
@@ -41,7 +43,7 @@ def test_symmetric_positive_definite(x64, n_bodies):
 def test_pair_reciprocity(x64):
     """Pair blocks obey M_ij = M_jiᵀ block by block (UT_ij = ΩF_jiᵀ etc.)."""
     p = jnp.array([[0.0, 0.0, 1.3], [2.7, -1.1, 2.2]])
-    m = np.asarray(rpb_mobility(p, A, ETA))
+    m = np.asarray(_rpb(p, A, ETA))
     m_ij, m_ji = m[:6, 6:], m[6:, :6]
     np.testing.assert_allclose(m_ij, m_ji.T, atol=1e-15)
     # and the coupling blocks are genuinely non-trivial (the test could fail)
@@ -67,7 +69,7 @@ def test_free_space_limit(x64):
     a, eta, big = 2.0, 0.7, 1.0e7
     r = np.array([5.0, -3.0, 1.5])
     p = jnp.array([list(np.array([0.0, 0.0, big]) + r), [0.0, 0.0, big]])  # x_0 − x_1 = r
-    m = np.asarray(rpb_mobility(p, a, eta))
+    m = np.asarray(_rpb(p, a, eta))
     uf, ut, wf, wt = _free_rpy_pair(r, a, eta)
     scale_t, scale_r = 1 / (6 * np.pi * eta * a), 1 / (8 * np.pi * eta * a**3)
     tol = 10 * a / big  # leading wall correction ~ (9/16) a/h of the self term
@@ -90,7 +92,7 @@ def test_faxen_parallel(x64, h):
     faxen = 1 - 9 / 16 * xi + 1 / 8 * xi**3 - 45 / 256 * xi**4 - 1 / 16 * xi**5
     np.testing.assert_allclose(ratio - faxen, 45 / 256 * xi**4, rtol=1e-10)
     # also read from the grand mobility (x and y alike)
-    m = jax.jit(rpb_mobility)(jnp.array([[0.3, -2.0, h]]), A, ETA)
+    m = _rpb(jnp.array([[0.3, -2.0, h]]), A, ETA)
     np.testing.assert_allclose(np.diag(m)[:2] * 6 * np.pi, ratio, rtol=1e-12)
 
 
@@ -132,7 +134,7 @@ def test_rotation_wall_corrections(x64, h):
 
 
 def test_torque_about_y_drifts_plus_x(x64):
-    m = rpb_mobility(jnp.array([[0.0, 0.0, 1.2]]), A, ETA)
+    m = _rpb(jnp.array([[0.0, 0.0, 1.2]]), A, ETA)
     v = m @ jnp.array([0, 0, 0, 0, 1.0, 0])  # torque +ŷ
     assert v[0] > 0 and abs(float(v[1])) < 1e-15 and abs(float(v[2])) < 1e-15
     assert v[4] > 0  # and it spins about +ŷ
@@ -141,32 +143,31 @@ def test_torque_about_y_drifts_plus_x(x64):
     assert w[4] > 0
 
 
-def test_dtype_jit_grad():
+def test_dtype_and_jit_equals_nojit():
+    """float32 in, float32 out; op-by-op evaluation equals the compiled one. (Gradients
+    are checked against finite differences in x64 below.)"""
     p32 = jnp.array([[0.0, 0.0, 7.5], [25.0, 3.0, 7.5]], jnp.float32)
     m = rpb_mobility(p32, 5.0, 0.89e-3)
     assert m.dtype == jnp.float32
-    mj = jax.jit(rpb_mobility)(p32, 5.0, 0.89e-3)
+    mj = _rpb(p32, 5.0, 0.89e-3)
     np.testing.assert_allclose(np.asarray(m), np.asarray(mj), rtol=1e-5, atol=1e-6)
-    g = jax.jit(jax.grad(lambda p: jnp.sum(rpb_mobility(p, 5.0, 0.89e-3) ** 2)))(p32)
-    assert np.all(np.isfinite(np.asarray(g)))
 
 
 def test_vmap_equals_loop(x64):
     rng = np.random.default_rng(3)
     ps = np.stack(_random_configs(rng, 2, 5))
-    f = jax.jit(lambda p: rpb_mobility(p, A, ETA))
-    batched = jax.jit(jax.vmap(f))(jnp.asarray(ps))
+    batched = jax.jit(jax.vmap(rpb_mobility, (0, None, None)))(jnp.asarray(ps), A, ETA)
     for i, p in enumerate(ps):
-        np.testing.assert_allclose(batched[i], f(jnp.asarray(p)), rtol=1e-12)
+        np.testing.assert_allclose(batched[i], _rpb(jnp.asarray(p), A, ETA), rtol=1e-12)
 
 
 def test_gradient_matches_finite_differences(x64):
     p = jnp.array([[0.0, 0.0, 1.4], [2.6, 0.8, 1.7]])
     w = jnp.asarray(np.random.default_rng(0).normal(size=(12, 12)))
-    f = jax.jit(lambda q: jnp.sum(w * rpb_mobility(q, A, ETA)))
-    g = np.asarray(jax.jit(jax.grad(f))(p))
+    vg = jax.jit(jax.value_and_grad(lambda q, w: jnp.sum(w * rpb_mobility(q, A, ETA))))
+    g = np.asarray(vg(p, w)[1])
     eps = 1e-6
     for i, j in [(0, 0), (1, 1), (1, 2), (0, 2)]:
         dp = jnp.zeros_like(p).at[i, j].set(eps)
-        fd = (f(p + dp) - f(p - dp)) / (2 * eps)
+        fd = (vg(p + dp, w)[0] - vg(p - dp, w)[0]) / (2 * eps)
         np.testing.assert_allclose(g[i, j], fd, rtol=1e-6, atol=1e-9)

@@ -1,4 +1,12 @@
-"""Plants: standoff, curved motion, step-out, Brownian MSD, adhesion, config, jit/vmap."""
+"""Plants: standoff, curved motion, step-out, Brownian MSD, adhesion, config, jit/vmap.
+
+Compiling the full plant's period costs seconds, so the module compiles each plant's
+``advance`` twice in float32 (one instance, and a batch of B) with every argument traced,
+and the tests share those programs (fixtures ``full`` and ``qs``).
+"""
+
+import dataclasses
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -16,12 +24,63 @@ _g_true = jax.jit(P.g_true)
 _standoff = jax.jit(P.standoff)
 _prepare = jax.jit(P.prepare_tables, static_argnames=("n", "dtype"))
 
+B = 64  # batch of every vmapped advance in this module (one compile per plant)
+F32 = jnp.float32
+
 
 def _params(dtype, **kw):
     p = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), P.PlantParams())
     for k, v in kw.items():
         p = eqx.tree_at(lambda q, k=k: getattr(q, k), p, jnp.asarray(v, dtype))
     return p
+
+
+class Compiled(NamedTuple):
+    plant: P.AbstractPlant
+    prepare: object  # PlantParams → what ``advance`` takes
+    one: object  # jit(advance)(prepared, state, u, dt, key)
+    batch: object  # jit(vmap(advance)) over (state, u, key), batch B
+
+
+def _compile(plant, prepare):
+    """``one`` compiles on its first call only: the default run uses the full plant's
+    batch alone (the full plant's vmap = loop check is marked slow)."""
+    return Compiled(
+        plant,
+        prepare,
+        jax.jit(plant.advance),
+        jax.jit(jax.vmap(plant.advance, in_axes=(None, 0, 0, None, 0))),
+    )
+
+
+@pytest.fixture(scope="module")
+def full():
+    return _compile(P.FullPlant(substeps=2), lambda p: p)
+
+
+@pytest.fixture(scope="module")
+def qs():
+    return _compile(P.QuasiStaticPlant(substeps=2), lambda p: _prepare(p, n=257, dtype=F32))
+
+
+@pytest.fixture
+def compiled(request):
+    return request.getfixturevalue({"full": "full", "quasi_static": "qs"}[request.param])
+
+
+def _batch_state(plant, prepared, x_a, x_u, phi=0.0):
+    """B initial states (x_a, x_u of shape (B, 2))."""
+    return jax.vmap(lambda a, u: plant.init(prepared, a, u, phi))(
+        jnp.asarray(x_a, F32), jnp.asarray(x_u, F32)
+    )
+
+
+def _tile(x):
+    return jnp.broadcast_to(jnp.asarray(x, F32), (B,) + jnp.shape(x))
+
+
+def _tile_tree(tree):
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (B,) + jnp.shape(x)), tree)
 
 
 # ---------------------------------------------------------------------------- Adler
@@ -77,44 +136,41 @@ def test_standoff_in_operating_band_and_stable(x64):
         assert _gains(p, s)[1][0, 0] < 0
 
 
-def test_pushing_converges_to_standoff(x64):
-    """Simulated: pushing along the line of centres from either side ends at s*."""
-    p = _params(jnp.float64, temperature=0.0)
-    plant = P.QuasiStaticPlant(substeps=10)
-    tb = jax.jit(plant.prepare)(p)
-    s_star = float(_standoff(p))
-    u = jnp.array([2 * np.pi, 0.0])
-
-    @jax.jit
-    def run_scan(st):
-        body = lambda st, k: (plant.advance(tb, st, u, 1.0, k)[0], None)  # noqa: E731
-        return jax.lax.scan(body, st, jr.split(jr.key(0), 600))[0]
-
-    def run(s0):
-        st = run_scan(plant.init(tb, jnp.zeros(2), jnp.array([10.0 * s0, 0.0])))
-        return float(geometry.safe_norm(st.x_u - st.x_a) / 10.0), st
-
-    for s0 in (1.4, 6.0):
-        s_end, st = run(s0)
-        assert abs(s_end - s_star) < 0.02, (s0, s_end, s_star)
-        assert not bool(st.contact)
+def test_pushing_converges_to_standoff(qs):
+    """Simulated: pushing along the line of centres from B starting distances on either
+    side of s* (1.4 … 6) ends at s* of the tabulated dynamics."""
+    p = _params(F32, temperature=0.0)
+    tb = qs.prepare(p)
+    s_star = float(_standoff(tb))
+    s0 = np.linspace(1.4, 6.0, B)
+    st = _batch_state(qs.plant, tb, np.zeros((B, 2)), np.stack([10.0 * s0, 0 * s0], 1))
+    u = _tile(jnp.array([2 * np.pi, 0.0]))
+    for k in jr.split(jr.key(0), (600, B)):
+        st, _ = qs.batch(tb, st, u, F32(1.0), k)
+    s_end = np.asarray(geometry.safe_norm(st.x_u - st.x_a)) / 10.0
+    assert np.abs(s_end - s_star).max() < 0.02, (s_end, s_star)
+    assert not np.any(np.asarray(st.contact))
 
 
-def test_full_plant_matches_quasi_static_below_step_out(x64):
+def test_full_plant_matches_quasi_static_below_step_out(full):
     """In steady synchronous rolling the full plant moves like g_true (free Ω components
-    other than about n̂ make a small difference only near contact)."""
-    p = _params(jnp.float64, temperature=0.0)
-    fp = P.FullPlant(substeps=1)
-    u = jnp.array([3.0, 0.0])
+    other than about n̂ make a small difference only near contact). The objects start at
+    the origin so float32 resolves their 1e-3 s displacements to ~1e-7."""
+    p = _params(F32, temperature=0.0)
+    u = _tile(jnp.array([3.0, 0.0]))
     phi0 = jnp.arcsin(3.0 / P.step_out_frequency(p))
-    step = jax.jit(lambda st: fp.step_with_noise(p, st, u, 1e-3, jnp.zeros(5))[0])
-    for s, tol in [(1.5, 0.02), (2.85, 1e-3), (5.0, 1e-3)]:
-        x_r = 10.0 * s * jnp.array([np.cos(0.4), np.sin(0.4)])
-        st1 = step(fp.init(p, jnp.zeros(2), x_r, phi=phi0))
-        st2 = step(st1)
-        v_u = (st2.x_u - st1.x_u) / 1e-3
-        g_u, _ = _g_true(p, x_r)
-        np.testing.assert_allclose(v_u, g_u @ u, rtol=tol, atol=tol * float(jnp.abs(g_u @ u).max()))
+    cases = [(1.5, 0.02), (2.85, 1e-3), (5.0, 1e-3)]
+    s = np.array([c[0] for c in cases] + [cases[-1][0]] * (B - len(cases)))
+    x_r = 10.0 * s[:, None] * np.array([np.cos(0.4), np.sin(0.4)])
+    st0 = _batch_state(full.plant, p, -x_r, np.zeros((B, 2)), phi0)
+    dt = F32(1e-3)
+    st1, _ = full.batch(p, st0, u, dt, jr.split(jr.key(0), B))
+    st2, _ = full.batch(p, st1, u, dt, jr.split(jr.key(1), B))
+    v_u = np.asarray((st2.x_u - st1.x_u) / dt)
+    for i, (_, tol) in enumerate(cases):
+        g_u, _ = _g_true(p, jnp.asarray(x_r[i], F32))
+        want = np.asarray(g_u @ u[i])
+        np.testing.assert_allclose(v_u[i], want, rtol=tol, atol=tol * np.abs(want).max())
 
 
 def test_local_gains_diagonal_by_mirror_symmetry(x64):
@@ -161,7 +217,7 @@ def test_tables_match_direct_solve(x64):
 
 def test_rotation_equivariance(x64):
     p = _params(jnp.float64)
-    tb = _prepare(p, n=65, dtype=jnp.float64)
+    tb = _prepare(p, n=257, dtype=jnp.float64)
     x = jnp.array([21.0, 13.0])
     q = geometry.rotation(0.77)
     for src in (p, tb):
@@ -174,7 +230,7 @@ def test_rotation_equivariance(x64):
 def test_quasi_static_exactly_linear_in_u(x64):
     p = _params(jnp.float64, temperature=0.0, steric_force=0.0)
     plant = P.QuasiStaticPlant(substeps=1)
-    tb = jax.jit(plant.prepare)(p)
+    tb = _prepare(p, n=257, dtype=jnp.float64)
     st = plant.init(tb, jnp.zeros(2), jnp.array([22.0, 9.0]))
     x_r = st.x_u - st.x_a
     g_u, g_r = _g_true(tb, x_r)
@@ -189,72 +245,62 @@ def test_quasi_static_exactly_linear_in_u(x64):
 # ---------------------------------------------------------------------------- step-out
 
 
-def test_step_out_mean_rotation_follows_adler():
-    """Lone robot (object far), T = 0: mean rotation rate ⟨Ω⟩ = ω below ω_so and
-    ω − √(ω² − ω_so²) above; the translation speed follows ⟨Ω⟩ (U ∝ torque)."""
-    p = _params(jnp.float32, temperature=0.0)
-    fp = P.FullPlant(substeps=4)
+def test_step_out_mean_rotation_follows_adler(full):
+    """Lone robot (object far), T = 0, B frequencies ω/ω_so ∈ [0.2, 2.6]: mean rotation
+    rate ⟨Ω⟩ = ω below ω_so and ω − √(ω² − ω_so²) above. Over a window L the phase Φ is
+    within one slip (2π) of its asymptotic advance, so |⟨Ω⟩_L − ⟨Ω⟩| ≤ 2π/L. The
+    translation is c τ and the rotation μ τ for the same torque: speed = (c/μ) ⟨Ω⟩_L."""
+    p = _params(F32, temperature=0.0)
     w_so = float(P.step_out_frequency(p))
-    ratios = np.array([0.5, 0.9, 1.3, 2.0])
+    ratios = np.linspace(0.2, 2.6, B)
     duration, dt = 20.0, 0.25  # dt·ω_so ≈ 8: far beyond an explicit integrator's limit
     n = int(duration / dt)
-    st0 = fp.init(p, jnp.zeros(2), jnp.array([1.0e5, 0.0]))
-
-    def run(w):
-        def body(st, k):
-            st, info = fp.advance(p, st, jnp.stack([w, 0.0]), dt, k)
-            return st, info.omega_rot
-
-        st, rates = jax.lax.scan(body, st0, jr.split(jr.key(0), n))
-        return jnp.mean(rates), st.x_a[0] / duration
-
-    w = jnp.asarray(ratios * w_so, jnp.float32)
-    mean_rate, speed = (np.asarray(x) for x in jax.jit(jax.vmap(run))(w))
-    w = np.asarray(w)
+    st = _batch_state(full.plant, p, np.zeros((B, 2)), np.tile([1.0e5, 0.0], (B, 1)))
+    w = jnp.asarray(ratios * w_so, F32)
+    u = jnp.stack([w, jnp.zeros_like(w)], 1)
+    rot = np.zeros(B)
+    for k in jr.split(jr.key(0), (n, B)):
+        st, info = full.batch(p, st, u, F32(dt), k)
+        rot += np.asarray(info.omega_rot, np.float64)
+    mean_rate, speed = rot / n, np.asarray(st.x_a[:, 0], np.float64) / duration
+    w = np.asarray(w, np.float64)
     expect = np.where(w < w_so, w, w - np.sqrt(np.maximum(w * w - w_so * w_so, 0.0)))
-    # a window of L seconds resolves the slip phase to 2π/L
     assert np.all(np.abs(mean_rate - expect) <= 2 * np.pi / duration + 1e-3 * w)
     assert expect[-1] < 0.3 * w[-1]  # the asynchronous cases really slow down
-    mu_rot, _, _ = P._lone_robot(p, jnp.float32)
+    mu_rot, _, _ = P._lone_robot(p, F32)
     _, _, _, _, c = self_mobility_wall(p.h_a, p.radius, p.eta)
-    v_sync = float(c / mu_rot) * w  # U = c τ, Ω = μ τ
-    np.testing.assert_allclose(
-        speed, v_sync * expect / w, rtol=0.02 + 2 * np.pi / duration / w.min()
-    )
+    # float32 sums of 2n sub-step displacements: relative round-off ≲ 2n · 6e-8
+    np.testing.assert_allclose(speed, float(c / mu_rot) * mean_rate, rtol=1e-4)
 
 
 # ---------------------------------------------------------------------------- Brownian
 
 
-@pytest.mark.parametrize("kind", ["full", "quasi_static"])
-def test_brownian_msd_lone_sphere(kind):
-    """MSD per horizontal axis of the (lone, force-free) object = 2 D∥ t with
-    D∥ = k_BT μ∥(h_u); n samples of Δx² have relative standard error √(2/n)."""
-    p = _params(jnp.float32)
-    plant = P.make_plant(P.PlantConfig(kind=kind, substeps=2))
-    prepared = jax.jit(plant.prepare)(p)
-    n_traj, n_steps, dt = 2048, 6, 0.05
-    x_u0 = jnp.array([1.0e5, 0.0])
-
-    def one(key):
-        st = plant.init(prepared, jnp.zeros(2), x_u0)
-
-        def body(st, k):
-            return plant.advance(prepared, st, jnp.zeros(2), dt, k)[0], None
-
-        st, _ = jax.lax.scan(body, st, jr.split(key, n_steps))
-        return st.x_u - x_u0
-
-    d = np.asarray(jax.jit(jax.vmap(one))(jr.split(jr.key(1), n_traj)), np.float64)
-    t = n_steps * dt
+@pytest.mark.parametrize("compiled", ["full", "quasi_static"], indirect=True)
+def test_brownian_msd_lone_sphere(compiled):
+    """Per-period displacements of the lone, force-free object (robot 1e5 µm away) are
+    independent N(0, 2 D∥ Δt) per axis, D∥ = k_BT μ∥(h_u); n samples of Δx² estimate
+    2 D∥ Δt with relative standard error √(2/n)."""
+    p = _params(F32)
+    prepared = compiled.prepare(p)
+    n_steps, dt = 32, 0.05
+    st = _batch_state(compiled.plant, prepared, np.tile([-1.0e5, 0.0], (B, 1)), np.zeros((B, 2)))
+    u = jnp.zeros((B, 2), F32)
+    incs = []
+    for k in jr.split(jr.key(1), (n_steps, B)):
+        new, _ = compiled.batch(prepared, st, u, F32(dt), k)
+        incs.append(np.asarray(new.x_u, np.float64) - np.asarray(st.x_u, np.float64))
+        st = new
+    d = np.stack(incs)  # (n_steps, B, 2)
     mu_par, *_ = self_mobility_wall(p.h_u, p.radius, p.eta)
     d_par = float(p.kT * mu_par)
-    est = np.mean(d**2) / (2 * t)  # pools both axes: n = 2 n_traj samples
-    tol = 4 * np.sqrt(2 / (2 * n_traj))
+    n = d.size
+    est = np.mean(d**2) / (2 * dt)
+    tol = 4 * np.sqrt(2 / n)
     assert abs(est / d_par - 1) < tol, (est, d_par)
     d_bulk = float(p.kT / (6 * np.pi * p.eta * p.radius))
     assert abs(est / d_bulk - 1) > 2 * tol  # the wall correction is resolved
-    assert abs(np.mean(d[:, 0])) < 4 * np.sqrt(2 * d_par * t / n_traj)  # no drift
+    assert abs(np.mean(d[..., 0])) < 4 * np.sqrt(2 * d_par * dt / (n // 2))  # no drift
 
 
 def test_gravitational_length_is_nanometres():
@@ -267,62 +313,71 @@ def test_gravitational_length_is_nanometres():
 # ---------------------------------------------------------------------------- contact
 
 
-@pytest.mark.parametrize("kind", ["full", "quasi_static"])
-def test_contact_sets_flag_and_bodies_move_together(kind):
-    """The robot rolls away from a close object (s < s*): the object is dragged faster
-    than the robot rolls, reaches the adhesion gap, and from then on they move as one."""
-    p = _params(jnp.float32, temperature=0.0)
-    plant = P.make_plant(P.PlantConfig(kind=kind, substeps=4))
-    prepared = jax.jit(plant.prepare)(p)
-    u = jnp.array([-2 * np.pi, 0.0])  # rolling towards −x, object at +x
-    st = plant.init(prepared, jnp.zeros(2), jnp.array([12.0, 0.0]))
-    st = st._replace(phi=jnp.arcsin(jnp.float32(2 * np.pi) / P.step_out_frequency(p)))
-    adv = jax.jit(lambda st, k: plant.advance(prepared, st, u, 0.5, k)[0])
-    contact_at = None
-    for i in range(120):
-        st = adv(st, jr.key(i))
-        if bool(st.contact) and contact_at is None:
-            contact_at = i
-            x_r_c, x_a_c = st.x_u - st.x_a, st.x_a
-    assert contact_at is not None
-    gap = float(geometry.safe_norm(x_r_c)) - 2 * float(p.radius)
-    assert -1e-4 <= gap < float(p.contact_gap)
+@pytest.mark.parametrize("compiled", ["full", "quasi_static"], indirect=True)
+def test_contact_sets_flag_and_bodies_move_together(compiled):
+    """The robot rolls away from a close object (s < s*; B starting distances 1.1 … 1.4):
+    the object is dragged faster than the robot rolls, reaches the adhesion gap, and from
+    then on they move as one."""
+    p = _params(F32, temperature=0.0)
+    plant, prepared = compiled.plant, compiled.prepare(p)
+    u = _tile(jnp.array([-2 * np.pi, 0.0]))  # rolling towards −x, objects at +x
+    s0 = np.linspace(1.1, 1.4, B)
+    phi = jnp.arcsin(F32(2 * np.pi) / P.step_out_frequency(p))
+    st = _batch_state(plant, prepared, np.zeros((B, 2)), np.stack([10 * s0, 0 * s0], 1), phi)
+    at = np.full(B, -1)
+    x_r_c = np.zeros((B, 2))
+    x_a_c = np.zeros((B, 2))
+    for i, k in enumerate(jr.split(jr.key(0), (120, B))):
+        st, _ = compiled.batch(prepared, st, u, F32(0.5), k)
+        c = np.asarray(st.contact) & (at < 0)
+        at[c] = i
+        x_r_c[c] = np.asarray(st.x_u - st.x_a)[c]
+        x_a_c[c] = np.asarray(st.x_a)[c]
+    assert np.all(at >= 0)
+    gap = np.linalg.norm(x_r_c, axis=1) - 2 * float(p.radius)
+    assert np.all((-1e-4 <= gap) & (gap < float(p.contact_gap))), gap
     # afterwards: x_r frozen, both keep moving (together)
-    u2 = jnp.array([0.0, 3.0])
-    adv2 = jax.jit(lambda st, k: plant.advance(prepared, st, u2, 0.5, k)[0])
-    for i in range(10):
-        st = adv2(st, jr.key(100 + i))
-    np.testing.assert_allclose(st.x_u - st.x_a, x_r_c, atol=1e-4)
-    assert float(geometry.safe_norm(st.x_a - x_a_c)) > 0.1
-    assert bool(st.contact)
+    u2 = _tile(jnp.array([0.0, 3.0]))
+    for k in jr.split(jr.key(1), (10, B)):
+        st, _ = compiled.batch(prepared, st, u2, F32(0.5), k)
+    np.testing.assert_allclose(np.asarray(st.x_u - st.x_a), x_r_c, atol=1e-4)
+    assert np.all(np.linalg.norm(np.asarray(st.x_a) - x_a_c, axis=1) > 0.1)
+    assert np.all(np.asarray(st.contact))
 
 
 # ---------------------------------------------------------------------------- transforms
 
 
-@pytest.mark.parametrize("kind", ["full", "quasi_static"])
-def test_jit_equals_nojit_and_vmap_equals_loop(kind):
-    p = _params(jnp.float32)
-    plant = P.make_plant(P.PlantConfig(kind=kind, substeps=2))
-    prepared = jax.jit(plant.prepare)(p)
-    st = plant.init(prepared, jnp.zeros(2), jnp.array([24.0, 7.0]))
-    u = jnp.array([2.0, 1.0])
-    f = lambda st, k: plant.advance(prepared, st, u, 1 / 30, k)  # noqa: E731
-    keys = jr.split(jr.key(3), 3)
-    batched = jax.jit(jax.vmap(f, (None, 0)))(st, keys)
-    leaves = lambda t: [np.asarray(x, float) for x in jax.tree_util.tree_leaves(t)]  # noqa: E731
+def _leaves(t):
+    return [np.asarray(x, float) for x in jax.tree_util.tree_leaves(t)]
+
+
+@pytest.mark.parametrize(
+    "compiled",
+    [pytest.param("full", marks=pytest.mark.slow), "quasi_static"],  # full: one more compile
+    indirect=True,
+)
+def test_jit_equals_nojit_and_vmap_equals_loop(compiled):
+    p = _params(F32)
+    plant, prepared = compiled.plant, compiled.prepare(p)
+    st = plant.init(prepared, jnp.zeros(2, F32), jnp.array([24.0, 7.0], F32))
+    u = jnp.array([2.0, 1.0], F32)
+    dt = F32(1 / 30)
+    keys = jr.split(jr.key(3), B)
+    batched = compiled.batch(prepared, _tile_tree(st), _tile(u), dt, keys)
     for i in range(3):
-        jitted = jax.jit(f)(st, keys[i])
         row = jax.tree_util.tree_map(lambda x, i=i: x[i], batched)
-        for b, c in zip(leaves(jitted), leaves(row), strict=True):
+        for b, c in zip(
+            _leaves(compiled.one(prepared, st, u, dt, keys[i])), _leaves(row), strict=True
+        ):
             np.testing.assert_allclose(b, c, rtol=2e-5, atol=1e-5)
-    if kind == "full":
+    # different keys really give different Brownian increments
+    assert float(jnp.abs(batched[0].x_u[0] - batched[0].x_u[1]).max()) > 1e-4
+    if isinstance(plant, P.FullPlant):
         return  # op-by-op evaluation of the full plant takes minutes; hydro is checked eagerly
-    xi = jr.normal(keys[0], (plant.n_noise,))
-    g = lambda st: plant.step_with_noise(prepared, st, u, 1 / 60, xi)  # noqa: E731
     with jax.disable_jit():
-        ref = g(st)
-    for a, b in zip(leaves(ref), leaves(jax.jit(g)(st)), strict=True):
+        ref = plant.advance(prepared, st, u, dt, keys[0])
+    for a, b in zip(_leaves(ref), _leaves(compiled.one(prepared, st, u, dt, keys[0])), strict=True):
         np.testing.assert_allclose(a, b, rtol=2e-5, atol=1e-5)
 
 
@@ -330,18 +385,27 @@ def test_vmap_over_params_sweeps_standoff():
     """PlantParams is a pytree: vmapping the tables over heights is one compile and the
     standoff grows with the height, as the direct solves say."""
     hs = jnp.array([6.5, 7.5, 8.5])
-    ps = jax.vmap(lambda h: eqx.tree_at(lambda q: q.h_a, _params(jnp.float32), h))(hs)
+    ps = jax.vmap(lambda h: eqx.tree_at(lambda q: q.h_a, _params(F32), h))(hs)
     ps = eqx.tree_at(lambda q: q.h_u, ps, hs)
-    tbs = jax.jit(jax.vmap(lambda q: P.prepare_tables(q, n=129, dtype=jnp.float32)))(ps)
+    tbs = jax.jit(jax.vmap(lambda q: P.prepare_tables(q, n=257, dtype=F32)))(ps)
     s_star = [float(_standoff(jax.tree_util.tree_map(lambda x, i=i: x[i], tbs))) for i in range(3)]
     assert s_star[0] < s_star[1] < s_star[2]
 
 
-@pytest.mark.parametrize("dt", [jnp.float32, jnp.float64])
-def test_dtype_respected(x64, dt):
+def test_dtype_respected_float32(qs):
+    p = _params(F32)
+    tb = qs.prepare(p)
+    assert tb.table.dtype == F32
+    st = qs.plant.init(tb, jnp.zeros(2, F32), jnp.array([20.0, 0.0], F32))
+    new, info = qs.one(tb, st, jnp.array([1.0, 0.0], F32), 0.1, jr.key(0))
+    assert new.x_u.dtype == F32 and info.s.dtype == F32
+
+
+def test_dtype_respected_float64(x64):
+    dt = jnp.float64
     p = _params(dt)
-    plant = P.QuasiStaticPlant(table_size=33)
-    tb = jax.jit(plant.prepare)(p)
+    plant = P.QuasiStaticPlant(substeps=1)
+    tb = _prepare(p, n=257, dtype=dt)
     assert tb.table.dtype == dt
     st = plant.init(tb, jnp.zeros(2, dt), jnp.array([20.0, 0.0], dt))
     new, info = jax.jit(plant.advance)(tb, st, jnp.array([1.0, 0.0], dt), 0.1, jr.key(0))
@@ -362,6 +426,11 @@ def test_config_roundtrip_and_params():
     assert isinstance(P.make_plant(P.PlantConfig()), P.QuasiStaticPlant)
 
 
+@dataclasses.dataclass(frozen=True)
+class _Wrap:
+    plant: P.PlantConfig = P.PlantConfig()
+
+
 @pytest.mark.parametrize(
     "text,field",
     [
@@ -375,11 +444,3 @@ def test_config_roundtrip_and_params():
 def test_config_rejects_bad_values(text, field):
     with pytest.raises(config.ConfigError, match=field.split(".")[1]):
         config.loads(f"[plant]\n{text}\n", _Wrap)
-
-
-import dataclasses  # noqa: E402
-
-
-@dataclasses.dataclass(frozen=True)
-class _Wrap:
-    plant: P.PlantConfig = P.PlantConfig()

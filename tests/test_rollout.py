@@ -46,19 +46,36 @@ def _setup(
     return p, plant, camera, refs, policy, st0
 
 
+_prepare = eqx.filter_jit(lambda plant, p: plant.prepare(p))  # the plant is static
+
+
 @pytest.fixture(scope="module")
 def qs():
     p, plant, camera, refs, policy, st0 = _setup()
-    tb = jax.jit(plant.prepare)(p)
-    return tb, plant, camera, refs, policy, st0
+    return _prepare(plant, p), plant, camera, refs, policy, st0
+
+
+_TRACES = []  # record mode of every trace of _run (counts compilations of _jrun)
 
 
 def _run(qs, key, record="full"):
+    _TRACES.append(record)
     tb, plant, camera, refs, policy, st0 = qs
     return rollout(policy, jnp.int32(0), refs, plant, tb, st0, camera, key, record=record)
 
 
 _jrun = eqx.filter_jit(_run)
+
+
+@eqx.filter_jit
+def _jbatch(qs, tables, keys):
+    """Metrics-only rollouts vmapped over (prepared plant, key): seeds and plant
+    parameters share this one program."""
+    return jax.vmap(lambda tb, k: _run((tb,) + tuple(qs[1:]), k, record="metrics"))(tables, keys)
+
+
+def _stack(trees):
+    return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *trees)
 
 
 def test_full_record_and_metrics(qs):
@@ -101,28 +118,22 @@ def test_bad_record_mode(qs):
 
 
 def test_vmap_over_seeds_equals_loop_and_no_retrace(qs):
-    traces = []
-
-    def f(key):
-        traces.append(1)
-        return _run(qs, key, record="metrics")
-
-    fj = jax.jit(f)
     keys = jr.split(jr.key(5), 3)
-    batched = jax.jit(jax.vmap(f))(keys)
-    n0 = len(traces)
+    batched = _jbatch(qs, _stack([qs[0]] * 3), keys)
     for i in range(3):
-        one = fj(keys[i])
+        one = _jrun(qs, keys[i], record="metrics")
+        if i == 0:
+            n0 = _TRACES.count("metrics")
         np.testing.assert_allclose(one.state.x_u, batched.state.x_u[i], rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(one.metrics.err_mean, batched.metrics.err_mean[i], rtol=1e-5)
-    assert len(traces) == n0 + 1  # the second and third calls did not retrace
+    assert _TRACES.count("metrics") == n0  # the second and third calls did not retrace
     # different seeds really differ (Brownian motion + camera noise)
     assert float(jnp.abs(batched.state.x_u[0] - batched.state.x_u[1]).max()) > 1e-3
 
 
-def test_jit_equals_nojit():
-    p, plant, camera, refs, policy, st0 = _setup(T=2)
-    tb = jax.jit(plant.prepare)(p)
+def test_jit_equals_nojit(qs):
+    tb, plant, camera, refs, policy, st0 = qs
+    refs = jax.tree_util.tree_map(lambda x: x[:2], refs)
     f = lambda key: rollout(policy, jnp.int32(0), refs, plant, tb, st0, camera, key)  # noqa: E731
     jitted = jax.jit(f)(jr.key(2))
     with jax.disable_jit():
@@ -131,28 +142,54 @@ def test_jit_equals_nojit():
     np.testing.assert_allclose(ref.traj.u, jitted.traj.u, rtol=1e-5, atol=1e-5)
 
 
-def test_vmap_over_plant_params():
-    p, plant, camera, refs, policy, st0 = _setup(temperature=0.0, noise=0.0, dropout=0.0)
-    hs = jnp.array([7.0, 8.0])
-    ps = jax.vmap(lambda h: eqx.tree_at(lambda q: q.h_u, p, h))(hs)
-
-    def f(q):
-        res = rollout(
-            policy, jnp.int32(0), refs, plant, q, st0, camera, jr.key(0), record="metrics"
-        )
-        return res.state.x_u
-
-    batched = jax.jit(jax.vmap(f))(ps)
-    for i, h in enumerate(hs):
-        one = jax.jit(f)(eqx.tree_at(lambda q: q.h_u, p, h))
-        np.testing.assert_allclose(batched[i], one, rtol=1e-5)
-    assert float(jnp.abs(batched[0] - batched[1]).max()) > 1e-3
+def test_vmap_over_plant_params(qs):
+    """Plant parameters batch like seeds: three object heights, one key."""
+    p, plant = _setup()[:2]
+    tables = [_prepare(plant, eqx.tree_at(lambda q: q.h_u, p, jnp.float32(h))) for h in (7, 8, 9)]
+    keys = jnp.stack([jr.key(0)] * 3)
+    batched = _jbatch(qs, _stack(tables), keys)
+    for i, tb in enumerate(tables):
+        one = _jrun((tb,) + tuple(qs[1:]), keys[i], record="metrics")
+        np.testing.assert_allclose(batched.state.x_u[i], one.state.x_u, rtol=1e-5, atol=1e-5)
+    assert float(jnp.abs(batched.state.x_u[0] - batched.state.x_u[1]).max()) > 1e-3
 
 
-@pytest.mark.parametrize(
-    "kind",
-    ["quasi_static", pytest.param("full", marks=pytest.mark.slow)],  # full: ~2.5 min
-)
+def test_gradient_through_prepared_rollout_matches_finite_differences(qs, x64):
+    """T = 0 closed loop: d/d(policy gain) and d/d(scale of the plant's tabulated gains)
+    of a loss of the final state and the mean error, against central differences (the
+    rollout alone; the chain through ``prepare`` is the slow test below)."""
+    _, plant, camera, refs, policy, st0 = _setup(
+        jnp.float64, T=6, temperature=0.0, noise=0.0, dropout=0.0
+    )
+    st0 = st0._replace(x_u=jnp.array([22.0, 4.0]))
+    # The module's tables at T = 0 (diffusivities are k_BT μ), in float64.
+    tb = eqx.tree_at(
+        lambda t: (t.d_a, t.d_u, t.params.temperature),
+        qs[0],
+        (jnp.float32(0), jnp.float32(0), jnp.float32(0)),
+    )
+    tb = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64), tb)
+
+    def loss(scale, gain):
+        q = eqx.tree_at(lambda t: t.table, tb, tb.table * scale)
+        pol = eqx.tree_at(lambda m: m.gain, policy, gain)
+        res = rollout(pol, jnp.int32(0), refs, plant, q, st0, camera, jr.key(0), record="metrics")
+        return jnp.sum(res.state.x_u) + jnp.sum(res.state.x_a) + res.metrics.err_mean
+
+    vg = jax.jit(jax.value_and_grad(loss, argnums=(0, 1)))
+    args = (jnp.asarray(1.0), jnp.asarray(0.5))
+    val, grads = vg(*args)
+    assert np.isfinite(float(val))
+    for i, eps in enumerate([1e-6, 1e-6]):
+        up, dn = list(args), list(args)
+        up[i], dn[i] = up[i] + eps, dn[i] - eps
+        fd = (vg(*up)[0] - vg(*dn)[0]) / (2 * eps)
+        np.testing.assert_allclose(float(grads[i]), float(fd), rtol=1e-5, atol=1e-8)
+        assert abs(float(grads[i])) > 1e-3  # both matter
+
+
+@pytest.mark.slow  # through prepare_tables: ~10 s of compile; full plant: ~2.5 min
+@pytest.mark.parametrize("kind", ["quasi_static", "full"])
 def test_gradient_of_deterministic_rollout_matches_finite_differences(x64, kind):
     T = 6 if kind == "quasi_static" else 3
     p, plant, camera, refs, policy, st0 = _setup(
@@ -171,9 +208,10 @@ def test_gradient_of_deterministic_rollout_matches_finite_differences(x64, kind)
         jnp.asarray(10.0 if kind == "quasi_static" else 2.0),
         jnp.asarray(0.5),
     )
-    val, grads = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))(*args)
+    vg = jax.jit(jax.value_and_grad(loss, argnums=(0, 1, 2)))  # one compile: FD reuses it
+    val, grads = vg(*args)
     assert np.isfinite(float(val))
-    f = jax.jit(loss)
+    f = lambda *a: vg(*a)[0]  # noqa: E731
     for i, eps in enumerate([1e-5, 1e-5, 1e-6]):
         up = list(args)
         dn = list(args)

@@ -1,0 +1,464 @@
+"""Gradient-tuned controller gains: Adam on log(α, λ, τ1, τ2) through T = 0 closed loops.
+
+Per seed the pipeline learns its own model and standoff x_r^avg (experiments.pipeline.learn,
+on the config's [plant] and [camera]). The gains named in ``[tune] gains`` (default the
+adaptive QP's α, λ, τ1, τ2; one value shared by all seeds) are parameterized as θ = log g,
+so they stay positive, and tuned by optax Adam on
+
+    L(θ) = mean over (seed, training trajectory) of
+           (1/T) Σ_k ‖x_u(t_k) − x_ref(t_k)‖ + w_b (1/T) Σ_k (δ softplus((s_b − s_k)/δ))²
+
+through deterministic closed-loop rollouts of the quasi-static plant (temperature 0,
+camera noise 0, dropout 0: the rollout is then a differentiable function of θ; the exact
+QP solver differentiates by the implicit function theorem). The first term is the time
+error against the reference point of each period (the controller sees a lookahead point,
+jaxpush.sweep.LookaheadRef); the second is a smooth barrier on s below s_b (µm per unit of
+s², w_b = ``barrier_weight_um``, δ = ``barrier_width``). All trajectories are cut (or
+held at their end point) to ``periods`` control periods so the (seed × trajectory) batch
+is one vmap.
+
+Reported: the tuned gains against the config's hand-set ones (the paper's α = 1, λ = 2,
+τ1 = τ2 = 0.1) on held-out trajectories, at T = 0 and with the config's temperature and
+camera noise (one noise key per seed); the path error (distance to the path polyline,
+trajectories.distance_to_path), the time error, min s and contacts. Outputs: table.md,
+metrics.json, loss_curve.png.
+
+Models: one learned model per seed (not a single shared fit): the tuned gains must work
+with every seed's model.
+"""
+
+import dataclasses
+import functools
+import math
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import jax.random as jr
+import numpy as np
+import optax
+
+from experiments import pipeline as PL
+from experiments.common import Progress, fmt, fmt_pm, markdown_table, write_text
+from jaxpush import control, plots, trajectories
+from jaxpush import sweep as S
+from jaxpush.config import ConfigError
+from jaxpush.sim import plant as pl
+from jaxpush.sim.rollout import rollout
+from jaxpush.trajectories import TrajectoryConfig
+
+__all__ = [
+    "Batch",
+    "Config",
+    "TuneSection",
+    "batch_loss",
+    "episode_loss",
+    "make_batch",
+    "optimizer",
+    "run",
+    "set_gains",
+    "step",
+    "trajectory_set",
+]
+
+GAINS = ("alpha", "lam", "tau1", "tau2")
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneSection:
+    """[tune] section."""
+
+    gains: tuple[str, ...] = GAINS  # AdaptiveQP fields tuned (log-parameterized)
+    train_radii_um: tuple[float, ...] = (25.0, 50.0)  # µm, training circles
+    train_bezier_um: tuple[tuple[float, float], ...] = ((0.0, 0.0), (40.0, 60.0), (80.0, 0.0))
+    test_radii_um: tuple[float, ...] = (35.0, 75.0)  # µm, held-out circles
+    test_bezier_um: tuple[tuple[float, float], ...] = (
+        (0.0, 0.0),
+        (30.0, -40.0),
+        (70.0, 40.0),
+        (100.0, 0.0),
+    )
+    periods: int = 300  # control periods per trajectory (cut, or held at the end point)
+    steps: int = 60  # Adam steps
+    lr: float = 0.05  # Adam step size on log-gains
+    barrier_s: float = 2.25  # s_b: the barrier acts below this normalized distance
+    barrier_weight_um: float = 50.0  # w_b, µm per unit s² below s_b
+    barrier_width: float = 0.05  # δ, smoothing width of the barrier, in s
+    speed_band: tuple[float, float] = (0.5, 1.5)  # x_r^avg rows: object speed / nominal speed
+
+    def __post_init__(self):
+        if not self.gains or any(g not in GAINS for g in self.gains):
+            raise ConfigError(f"tune.gains: expected names among {GAINS}, got {self.gains!r}")
+        if len(set(self.gains)) != len(self.gains):
+            raise ConfigError(f"tune.gains: repeated names in {self.gains!r}")
+        for name in ("train_radii_um", "test_radii_um"):
+            if any(not r > 0 for r in getattr(self, name)):
+                raise ConfigError(f"tune.{name}: expected radii > 0, got {getattr(self, name)!r}")
+        for name in ("train_bezier_um", "test_bezier_um"):
+            if len(getattr(self, name)) == 1:
+                raise ConfigError(f"tune.{name}: expected () or >= 2 control points")
+        if not (self.train_radii_um or self.train_bezier_um):
+            raise ConfigError("tune.train_radii_um, tune.train_bezier_um: no training trajectory")
+        if not (self.test_radii_um or self.test_bezier_um):
+            raise ConfigError("tune.test_radii_um, tune.test_bezier_um: no held-out trajectory")
+        if self.periods < 2:
+            raise ConfigError(f"tune.periods: expected >= 2, got {self.periods}")
+        if self.steps < 1:
+            raise ConfigError(f"tune.steps: expected >= 1, got {self.steps}")
+        for name in ("lr", "barrier_width"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"tune.{name}: expected > 0, got {getattr(self, name)!r}")
+        if self.barrier_weight_um < 0:
+            raise ConfigError(
+                f"tune.barrier_weight_um: expected >= 0, got {self.barrier_weight_um}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
+class Config(PL.LearnAndTrack):
+    experiment: PL.ExperimentSection = PL.ExperimentSection(name="tune_gains", seeds=4)
+    plant: pl.PlantConfig = pl.PlantConfig(kind="quasi_static")
+    trajectory: TrajectoryConfig = TrajectoryConfig(speed_um_s=0.4, hold_s=0.0)
+    tune: TuneSection = TuneSection()
+
+
+# ----------------------------------------------------------------------------------------
+# The differentiable objective.
+
+
+class Batch(NamedTuple):
+    """One episode per (seed, trajectory), leading axis B."""
+
+    ctrl: control.AdaptiveQP
+    refs: S.LookaheadRef
+    x_a0: jax.Array
+    x_u0: jax.Array
+
+
+class Terms(NamedTuple):
+    error: jax.Array  # mean time error, µm
+    barrier: jax.Array  # barrier term before weighting
+    s_min: jax.Array
+    contact: jax.Array
+
+
+def set_gains(ctrl: control.AdaptiveQP, names: tuple[str, ...], theta) -> control.AdaptiveQP:
+    """The controller with gains exp(θ_i) for the fields ``names``."""
+    g = jnp.exp(theta)
+    vals = tuple(jnp.asarray(g[i], getattr(ctrl, n).dtype) for i, n in enumerate(names))
+    return eqx.tree_at(lambda c: tuple(getattr(c, n) for n in names), ctrl, vals)
+
+
+def episode_loss(
+    theta, names, ctrl, refs, x_a0, x_u0, plant, tables, camera, tune: TuneSection, key=None
+):
+    """(loss, Terms) of one deterministic closed-loop episode (module docstring)."""
+    policy = S.LookaheadPolicy(set_gains(ctrl, names, theta))
+    st0 = plant.init(tables, x_a0, x_u0)
+    key = jr.key(0) if key is None else key
+    res = rollout(policy, policy.init(), refs, plant, tables, st0, camera, key, record="full")
+    err = jnp.mean(res.traj.err)
+    w = tune.barrier_width
+    barrier = jnp.mean((w * jax.nn.softplus((tune.barrier_s - res.traj.s) / w)) ** 2)
+    loss = err + tune.barrier_weight_um * barrier
+    return loss, Terms(err, barrier, jnp.min(res.traj.s), res.metrics.contact)
+
+
+def batch_loss(theta, names, batch: Batch, plant, tables, camera, tune: TuneSection):
+    """Mean episode loss over the batch; aux: per-episode Terms."""
+    f = lambda c, r, a, u: episode_loss(theta, names, c, r, a, u, plant, tables, camera, tune)  # noqa: E731
+    loss, terms = jax.vmap(f)(batch.ctrl, batch.refs, batch.x_a0, batch.x_u0)
+    return jnp.mean(loss), terms
+
+
+@functools.cache
+def optimizer(lr: float) -> optax.GradientTransformation:
+    """Adam with step ``lr``; one object per value, so compiled steps are reused."""
+    return optax.adam(lr)
+
+
+@eqx.filter_jit
+def step(theta, opt_state, names, batch, plant, tables, camera, tune, opt):
+    """One Adam step on θ: (θ_new, opt_state, loss at θ, Terms at θ, ∇L(θ))."""
+    (loss, terms), g = jax.value_and_grad(batch_loss, has_aux=True)(
+        theta, names, batch, plant, tables, camera, tune
+    )
+    updates, opt_state = opt.update(g, opt_state, theta)
+    return optax.apply_updates(theta, updates), opt_state, loss, terms, g
+
+
+@eqx.filter_jit
+def _evaluate(theta, names, batch, plant, tables, camera, keys):
+    def one(c, r, a, u, k):
+        policy = S.LookaheadPolicy(set_gains(c, names, theta))
+        res = rollout(
+            policy,
+            policy.init(),
+            r,
+            plant,
+            tables,
+            plant.init(tables, a, u),
+            camera,
+            k,
+            record="full",
+        )
+        return res.traj.x_u, res.metrics
+
+    return jax.vmap(one)(batch.ctrl, batch.refs, batch.x_a0, batch.x_u0, keys)
+
+
+# ----------------------------------------------------------------------------------------
+# Set-up.
+
+
+def _fit_length(traj: trajectories.Trajectory, n: int) -> trajectories.Trajectory:
+    """The first n periods of a trajectory, held at its end point if it is shorter."""
+    T = len(traj.t)
+    if T >= n:
+        return trajectories.Trajectory(*(x[:n] if isinstance(x, np.ndarray) else x for x in traj))
+    pad = n - T
+    dt = traj.dt
+    return trajectories.Trajectory(
+        t=np.concatenate([traj.t, traj.t[-1] + dt * np.arange(1, pad + 1)]),
+        x=np.concatenate([traj.x, np.repeat(traj.x[-1:], pad, 0)]),
+        v=np.concatenate([traj.v, np.zeros((pad, 2))]),
+        curvature=np.concatenate([traj.curvature, np.zeros(pad)]),
+        corner=np.concatenate([traj.corner, np.zeros(pad, bool)]),
+        length_um=traj.length_um,
+    )
+
+
+def trajectory_set(radii, bezier, speed: float, dt: float, n: int) -> list[tuple[str, object]]:
+    """(label, trajectory) of circles of the given radii and one Bézier curve, n periods."""
+    out = [(f"circle r={r:g}", _fit_length(trajectories.circle(r, speed, dt), n)) for r in radii]
+    if bezier:
+        out.append(
+            (
+                "Bézier",
+                _fit_length(trajectories.bezier_trajectory(np.asarray(bezier), speed, dt), n),
+            )
+        )
+    return out
+
+
+def make_batch(ctrls, x_r_avgs, trajs, lookahead: int, dtype) -> Batch:
+    """Episodes (seed-major): every seed's controller on every trajectory."""
+    c, r, a, u = [], [], [], []
+    for ctrl, xr in zip(ctrls, x_r_avgs, strict=True):
+        for _, tr in trajs:
+            c.append(ctrl)
+            r.append(S.lookahead_refs(tr, lookahead, dtype))
+            x_a0, x_u0 = PL.initial_state(tr, float(xr))
+            a.append(jnp.asarray(x_a0, dtype))
+            u.append(jnp.asarray(x_u0, dtype))
+    return Batch(
+        PL.stack(c), jax.tree_util.tree_map(lambda *x: jnp.stack(x), *r), jnp.stack(a), jnp.stack(u)
+    )
+
+
+_prepare = eqx.filter_jit(lambda plant, params: plant.prepare(params))  # plant: static
+
+
+def deterministic(plant_cfg, camera_cfg, dtype="float32"):
+    """(plant, tables, camera) at T = 0 with a noise-free, loss-free camera."""
+    p = dataclasses.replace(plant_cfg, temperature_k=0.0)
+    c = dataclasses.replace(camera_cfg, noise_px=0.0, dropout=0.0)
+    plant, params, camera = PL.plant_setup(p, c, dtype)
+    return plant, _prepare(plant, params), camera
+
+
+def _eval_metrics(theta, names, batch, plant, tables, camera, keys, trajs, n_seeds):
+    x_u, m = _evaluate(theta, names, batch, plant, tables, camera, keys)
+    x_u = np.asarray(x_u)
+    paths = [tr.x for _ in range(n_seeds) for _, tr in trajs]
+    path_err = np.array(
+        [trajectories.distance_to_path(p, x).mean() for p, x in zip(paths, x_u, strict=True)]
+    )
+    return {
+        "mean_error_um": path_err,
+        "mean_time_error_um": np.asarray(m.err_mean),
+        "min_s": np.asarray(m.s_min),
+        "contact_rate": np.asarray(m.contact, float),
+    }
+
+
+def _summ(d: dict) -> dict:
+    out = {}
+    for k, v in d.items():
+        v = np.asarray(v, float)
+        out[k], out[k + "_std"] = float(v.mean()), float(v.std())
+    return out
+
+
+# ----------------------------------------------------------------------------------------
+# The experiment.
+
+
+def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
+    tc, tune = cfg.trajectory, cfg.tune
+    if cfg.control.kind != "adaptive_qp":
+        raise ConfigError(
+            f"control.kind: tune_gains tunes the adaptive QP, got {cfg.control.kind!r}"
+        )
+    names = tuple(tune.gains)
+    hand = np.array([getattr(cfg.control, n) for n in names], float)
+    if np.any(hand <= 0):
+        bad = [n for n, v in zip(names, hand, strict=True) if v <= 0]
+        raise ConfigError(f"control.{bad[0]}: a log-parameterized gain must start > 0")
+    seeds = cfg.experiment.seed_list
+    n = len(seeds)
+    t0 = time.perf_counter()
+    models, etests, xr, _, _ = PL.learn(cfg, tc.speed_um_s, tune.speed_band, progress)
+    learn_s = time.perf_counter() - t0
+    plant, tables, camera = deterministic(cfg.plant, cfg.camera, cfg.experiment.dtype)
+    dtype = tables.table.dtype if hasattr(tables, "table") else tables.radius.dtype
+    dt = float(camera.period)
+    la = tc.lookahead_steps(dt)
+    ctrls = [
+        control.make_controller(cfg.control, m, float(x), dtype=dtype)
+        for m, x in zip(models, xr, strict=True)
+    ]
+    train = trajectory_set(
+        tune.train_radii_um, tune.train_bezier_um, tc.speed_um_s, dt, tune.periods
+    )
+    test = trajectory_set(tune.test_radii_um, tune.test_bezier_um, tc.speed_um_s, dt, tune.periods)
+    b_train = make_batch(ctrls, xr, train, la, dtype)
+    b_test = make_batch(ctrls, xr, test, la, dtype)
+
+    theta = jnp.asarray(np.log(hand), dtype)
+    opt = optimizer(tune.lr)
+    opt_state = opt.init(theta)
+    losses, errors, barriers, grads = [], [], [], []
+    best = (math.inf, theta)
+    bar = Progress(tune.steps, "tune", progress)
+    t1 = time.perf_counter()
+    for _ in range(tune.steps):
+        new, opt_state, loss, terms, g = step(
+            theta, opt_state, names, b_train, plant, tables, camera, tune, opt
+        )
+        loss = float(loss)
+        if not math.isfinite(loss) or not np.all(np.isfinite(np.asarray(g))):
+            raise FloatingPointError(f"tune: non-finite loss {loss} or gradient {np.asarray(g)}")
+        if loss < best[0]:
+            best = (loss, theta)  # the loss was evaluated at θ before the update
+        losses.append(loss)
+        errors.append(float(jnp.mean(terms.error)))
+        barriers.append(float(jnp.mean(terms.barrier)))
+        grads.append(np.asarray(g).tolist())
+        theta = new
+        bar.update(note=f"loss {loss:.3f}")
+    tune_s = time.perf_counter() - t1
+    theta_star = best[1]
+    tuned = np.exp(np.asarray(theta_star, float))
+
+    # held-out evaluation: T = 0, and with the config's temperature and camera noise
+    b_keys = jnp.stack([jr.key(1000 + s) for s in seeds for _ in test])
+    _, p_noisy, c_noisy = PL.plant_setup(cfg.plant, cfg.camera, cfg.experiment.dtype)
+    t_noisy = _prepare(plant, p_noisy)
+    th0 = jnp.asarray(np.log(hand), dtype)
+    evals = {}
+    for label, th in (("hand-set", th0), ("tuned", theta_star)):
+        evals[label] = {
+            "T=0": _summ(_eval_metrics(th, names, b_test, plant, tables, camera, b_keys, test, n)),
+            "noisy": _summ(
+                _eval_metrics(th, names, b_test, plant, t_noisy, c_noisy, b_keys, test, n)
+            ),
+            "train T=0": _summ(
+                _eval_metrics(
+                    th,
+                    names,
+                    b_train,
+                    plant,
+                    tables,
+                    camera,
+                    jnp.stack([jr.key(0)] * len(b_train.x_a0)),
+                    train,
+                    n,
+                )
+            ),
+        }
+
+    _figure(losses, errors, barriers, tune, out_dir / "loss_curve.png")
+    metrics = {
+        "gains": names,
+        "hand_set": dict(zip(names, hand.tolist(), strict=True)),
+        "tuned": dict(zip(names, tuned.tolist(), strict=True)),
+        "loss_first": losses[0],
+        "loss_best": best[0],
+        "loss_curve": losses,
+        "error_curve": errors,
+        "grad_first": grads[0],
+        "eval": evals,
+        "train_trajectories": [lbl for lbl, _ in train],
+        "test_trajectories": [lbl for lbl, _ in test],
+        "periods": tune.periods,
+        "dt_s": dt,
+        "seeds": n,
+        "model": PL.summarize({"e_u_test": [e.e_u for e in etests]}) if etests else {},
+        "learn_time_s": learn_s,
+        "tune_time_s": tune_s,
+    }
+    write_text(out_dir / "table.md", _table(metrics, tc, tune))
+    return metrics
+
+
+def _table(m: dict, tc, tune: TuneSection) -> str:
+    names = m["gains"]
+    rows = []
+    for label in ("hand-set", "tuned"):
+        g = m["hand_set"] if label == "hand-set" else m["tuned"]
+        e = m["eval"][label]
+        rows.append(
+            [
+                label + (" (paper)" if label == "hand-set" else ""),
+                ", ".join(f"{k}={fmt(g[k])}" for k in names),
+                fmt_pm(
+                    e["train T=0"]["mean_time_error_um"], e["train T=0"]["mean_time_error_um_std"]
+                ),
+                fmt_pm(e["T=0"]["mean_error_um"], e["T=0"]["mean_error_um_std"]),
+                fmt_pm(e["T=0"]["mean_time_error_um"], e["T=0"]["mean_time_error_um_std"]),
+                fmt_pm(e["noisy"]["mean_error_um"], e["noisy"]["mean_error_um_std"]),
+                fmt_pm(e["noisy"]["mean_time_error_um"], e["noisy"]["mean_time_error_um_std"]),
+                fmt(e["noisy"]["min_s"]),
+                fmt(e["noisy"]["contact_rate"]),
+            ]
+        )
+    head = [
+        "gains",
+        "values",
+        "train time err (µm)",
+        "held-out path err T=0",
+        "held-out time err T=0",
+        "held-out path err noisy",
+        "held-out time err noisy",
+        "min s (noisy)",
+        "contact rate (noisy)",
+    ]
+    return (
+        f"# Tuned vs hand-set controller gains ({m['seeds']} seeds, {tune.periods} periods "
+        f"of {m['dt_s']:g} s at {tc.speed_um_s} µm/s)\n\n"
+        + markdown_table(head, rows)
+        + f"\nTraining: {', '.join(m['train_trajectories'])}; held out: "
+        f"{', '.join(m['test_trajectories'])}. Errors are means over seeds × trajectories "
+        f"(± std). Loss {m['loss_first']:.4g} → {m['loss_best']:.4g} in {len(m['loss_curve'])} "
+        f"Adam steps ({m['tune_time_s']:.1f} s). One learned model per seed.\n"
+    )
+
+
+def _figure(losses, errors, barriers, tune, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5.5, 3.6))
+    k = np.arange(len(losses))
+    ax.plot(k, losses, label="loss")
+    ax.plot(k, errors, "--", label="time error (µm)")
+    ax.plot(k, tune.barrier_weight_um * np.asarray(barriers), ":", label="barrier term")
+    ax.set_xlabel("Adam step")
+    ax.set_ylabel("µm")
+    ax.legend()
+    ax.set_title("gain tuning (T = 0 rollouts)")
+    fig.tight_layout()
+    plots.save(fig, path)

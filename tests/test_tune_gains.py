@@ -1,0 +1,178 @@
+"""Gain tuning: the gradient through T = 0 closed loops is finite and matches central
+differences; config validation; a smoke run of the experiment (planted model) and, slow,
+through the CLI with real learning."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from experiments import pipeline as PL
+from experiments import runner as R
+from experiments import tune_gains as TG
+from jaxpush import control
+from jaxpush.config import ConfigError
+from jaxpush.sim import camera as cam
+from jaxpush.sim import plant as P
+from tests import _inclass
+
+ROOT = Path(__file__).resolve().parent.parent
+
+TINY = """
+[experiment]
+name = "tune_gains"
+seeds = 2
+
+[plant]
+kind = "quasi_static"
+table_size = 65
+substeps = 2
+
+[camera]
+frame_rate_hz = 2.0
+
+[collect]
+n_tracks = 2
+track_duration_s = 40.0
+
+[model]
+neurons = 8
+
+[fit]
+speed_floor_um_s = 0.1
+contact_tol = 0.02
+steps = 100
+chunk = 50
+
+[trajectory]
+speed_um_s = 0.4
+
+[tune]
+train_radii_um = [25.0]
+test_radii_um = [35.0]
+periods = 16
+steps = 3
+"""
+
+
+def _f64(tree):
+    def f(x):
+        if isinstance(x, jax.Array) and jnp.issubdtype(x.dtype, jnp.floating):
+            return jnp.asarray(x, jnp.float64)
+        return x
+
+    return jax.tree_util.tree_map(f, tree)
+
+
+def test_gradient_is_finite_and_matches_finite_differences(x64):
+    """Tiny case in float64: two trajectories, 12 periods, the barrier switched on
+    (s_b above the operating distance) so both loss terms carry gradient. Central
+    differences with ε = 1e-6 on log-gains have truncation ~ε²·L''' and round-off
+    ~1e-16·L/ε ≈ 1e-10·L: agreement to 1e-5 relative, away from active-set switches."""
+    dt = jnp.float64
+    plant = P.QuasiStaticPlant(substeps=2, table_size=33)
+    p = P.params_from_config(P.PlantConfig(temperature_k=0.0), dt)
+    tables = jax.jit(P.prepare_tables, static_argnames=("n", "dtype"))(p, n=33, dtype=dt)
+    camera = cam.params_from_config(
+        cam.CameraConfig(frame_rate_hz=2.0, noise_px=0.0, dropout=0.0), dt
+    )
+    ctrl = control.make_controller(
+        control.ControlConfig(), _f64(_inclass.true_model(8)), _inclass.x_r_avg(), dtype=dt
+    )
+    trajs = TG.trajectory_set((25.0,), ((0.0, 0.0), (40.0, 60.0), (80.0, 0.0)), 0.4, 0.5, 12)
+    batch = TG.make_batch([ctrl], [_inclass.x_r_avg()], trajs, 10, dt)
+    tune = TG.TuneSection(periods=12, barrier_s=3.2, barrier_weight_um=20.0)
+    names = TG.GAINS
+    vg = jax.jit(
+        jax.value_and_grad(
+            lambda th: TG.batch_loss(th, names, batch, plant, tables, camera, tune)[0]
+        )
+    )
+    theta = jnp.log(jnp.array([1.0, 2.0, 0.1, 0.1]))
+    loss, g = vg(theta)
+    terms = TG.batch_loss(theta, names, batch, plant, tables, camera, tune)[1]
+    assert float(jnp.min(terms.barrier)) > 0  # the barrier is active in this case
+    g = np.asarray(g)
+    assert np.all(np.isfinite(g)) and np.isfinite(float(loss))
+    eps = 1e-6
+    for i in range(4):
+        e = jnp.zeros(4).at[i].set(eps)
+        fd = (float(vg(theta + e)[0]) - float(vg(theta - e)[0])) / (2 * eps)
+        np.testing.assert_allclose(g[i], fd, rtol=1e-5, atol=1e-9 * abs(float(loss)))
+    assert abs(g[0]) > 1e-3 and abs(g[1]) > 1e-4  # α and λ matter within 12 periods
+
+
+def test_set_gains_and_fit_length():
+    ctrl = control.make_controller(control.ControlConfig(), _inclass.true_model(8), 30.0)
+    c2 = TG.set_gains(ctrl, ("lam", "tau2"), jnp.log(jnp.array([3.0, 0.5])))
+    assert float(c2.lam) == pytest.approx(3.0) and float(c2.tau2) == pytest.approx(0.5)
+    assert float(c2.alpha) == float(ctrl.alpha) and c2.lam.dtype == ctrl.lam.dtype
+    short = TG.trajectory_set((5.0,), (), 0.4, 0.5, 400)[0][1]  # 31 µm: shorter than 400
+    assert len(short.t) == 400 and np.all(short.x[-1] == short.x[-100])
+    assert np.all(short.v[-1] == 0)
+
+
+@pytest.mark.parametrize(
+    "kw,field",
+    [
+        ({"gains": ("alpha", "beta")}, "gains"),
+        ({"periods": 1}, "periods"),
+        ({"train_radii_um": (), "train_bezier_um": ()}, "train"),
+        ({"lr": 0.0}, "lr"),
+        ({"test_radii_um": (-1.0,)}, "test_radii_um"),
+    ],
+)
+def test_tune_section_rejects_bad_values(kw, field):
+    with pytest.raises(ConfigError, match=field):
+        TG.TuneSection(**kw)
+
+
+def test_smoke_run_with_planted_model(tmp_path, monkeypatch):
+    """The experiment end to end on the tiny config, learning replaced by the in-class
+    model (the real learning runs in the slow CLI test below)."""
+    (tmp_path / "tiny.toml").write_text(TINY)
+
+    def fake_learn(cfg, speed, band, progress):
+        n = cfg.experiment.seeds
+        return [_inclass.true_model(8)] * n, [], [_inclass.x_r_avg()] * n, None, None
+
+    monkeypatch.setattr(PL, "learn", fake_learn)
+    module, cfg = R.load_experiment(tmp_path / "tiny.toml")
+    m = R.run_experiment(module, cfg, tmp_path / "out", progress=False)
+    for f in ("table.md", "metrics.json", "loss_curve.png", "config.toml"):
+        assert (tmp_path / "out" / f).is_file(), f
+    assert len(m["loss_curve"]) == 3 and m["loss_best"] <= m["loss_first"]
+    assert all(v > 0 for v in m["tuned"].values())
+    ev = json.loads((tmp_path / "out" / "metrics.json").read_text())["eval"]
+    for label in ("hand-set", "tuned"):
+        assert np.isfinite(ev[label]["T=0"]["mean_error_um"])
+    assert "hand-set (paper)" in (tmp_path / "out" / "table.md").read_text()
+
+
+@pytest.mark.slow  # real collect + fit per seed
+def test_cli_smoke_run(tmp_path):
+    (tmp_path / "tiny.toml").write_text(TINY)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "jaxpush.cli",
+            "run",
+            str(tmp_path / "tiny.toml"),
+            "--out",
+            str(tmp_path / "out"),
+            "--no-progress",
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    m = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    assert m["seeds"] == 2 and np.isfinite(m["loss_best"])
