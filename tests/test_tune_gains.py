@@ -69,42 +69,52 @@ def _f64(tree):
     return jax.tree_util.tree_map(f, tree)
 
 
+def _f64_model():
+    return _f64(_inclass.true_model(8))
+
+
+# The gradient test and the smoke run (both float64) use one compiled Adam step: same
+# plant, shapes (2 seeds × [circle, Bézier] × 16 periods) and [tune] section.
+TUNE = TG.TuneSection(
+    train_radii_um=(25.0,),
+    test_radii_um=(35.0,),
+    periods=16,
+    steps=3,
+    barrier_s=3.2,
+    barrier_weight_um=20.0,
+)
+
+
 def test_gradient_is_finite_and_matches_finite_differences(x64):
-    """Tiny case in float64: two trajectories, 12 periods, the barrier switched on
-    (s_b above the operating distance) so both loss terms carry gradient. Central
-    differences with ε = 1e-6 on log-gains have truncation ~ε²·L''' and round-off
+    """Tiny case in float64: 2 controllers × 2 trajectories × 16 periods, the barrier
+    switched on (s_b above the operating distance) so both loss terms carry gradient.
+    Central differences with ε = 1e-6 on log-gains have truncation ~ε²·L‴ and round-off
     ~1e-16·L/ε ≈ 1e-10·L: agreement to 1e-5 relative, away from active-set switches."""
     dt = jnp.float64
-    plant = P.QuasiStaticPlant(substeps=2, table_size=33)
-    p = P.params_from_config(P.PlantConfig(temperature_k=0.0), dt)
-    tables = jax.jit(P.prepare_tables, static_argnames=("n", "dtype"))(p, n=33, dtype=dt)
-    camera = cam.params_from_config(
-        cam.CameraConfig(frame_rate_hz=2.0, noise_px=0.0, dropout=0.0), dt
+    plant, tables, camera = TG.deterministic(
+        P.PlantConfig(table_size=65, substeps=2), cam.CameraConfig(frame_rate_hz=2.0), "float64"
     )
     ctrl = control.make_controller(
-        control.ControlConfig(), _f64(_inclass.true_model(8)), _inclass.x_r_avg(), dtype=dt
+        control.ControlConfig(), _f64_model(), _inclass.x_r_avg(), dtype=dt
     )
-    trajs = TG.trajectory_set((25.0,), ((0.0, 0.0), (40.0, 60.0), (80.0, 0.0)), 0.4, 0.5, 12)
-    batch = TG.make_batch([ctrl], [_inclass.x_r_avg()], trajs, 10, dt)
-    tune = TG.TuneSection(periods=12, barrier_s=3.2, barrier_weight_um=20.0)
-    names = TG.GAINS
-    vg = jax.jit(
-        jax.value_and_grad(
-            lambda th: TG.batch_loss(th, names, batch, plant, tables, camera, tune)[0]
-        )
-    )
+    trajs = TG.trajectory_set(TUNE.train_radii_um, TUNE.train_bezier_um, 0.4, 0.5, TUNE.periods)
+    batch = TG.make_batch([ctrl] * 2, [_inclass.x_r_avg()] * 2, trajs, 10, dt)
+    opt = TG.optimizer(TUNE.lr)
     theta = jnp.log(jnp.array([1.0, 2.0, 0.1, 0.1]))
-    loss, g = vg(theta)
-    terms = TG.batch_loss(theta, names, batch, plant, tables, camera, tune)[1]
+
+    def loss_grad(th):
+        out = TG.step(th, opt.init(th), TG.GAINS, batch, plant, tables, camera, TUNE, opt)
+        return float(out[2]), out[3], np.asarray(out[4])
+
+    loss, terms, g = loss_grad(theta)
     assert float(jnp.min(terms.barrier)) > 0  # the barrier is active in this case
-    g = np.asarray(g)
-    assert np.all(np.isfinite(g)) and np.isfinite(float(loss))
+    assert np.all(np.isfinite(g)) and np.isfinite(loss)
     eps = 1e-6
     for i in range(4):
         e = jnp.zeros(4).at[i].set(eps)
-        fd = (float(vg(theta + e)[0]) - float(vg(theta - e)[0])) / (2 * eps)
-        np.testing.assert_allclose(g[i], fd, rtol=1e-5, atol=1e-9 * abs(float(loss)))
-    assert abs(g[0]) > 1e-3 and abs(g[1]) > 1e-4  # α and λ matter within 12 periods
+        fd = (loss_grad(theta + e)[0] - loss_grad(theta - e)[0]) / (2 * eps)
+        np.testing.assert_allclose(g[i], fd, rtol=1e-5, atol=1e-9 * abs(loss))
+    assert abs(g[0]) > 1e-3 and abs(g[1]) > 1e-4  # α and λ matter within 16 periods
 
 
 def test_set_gains_and_fit_length():
@@ -132,17 +142,21 @@ def test_tune_section_rejects_bad_values(kw, field):
         TG.TuneSection(**kw)
 
 
-def test_smoke_run_with_planted_model(tmp_path, monkeypatch):
-    """The experiment end to end on the tiny config, learning replaced by the in-class
-    model (the real learning runs in the slow CLI test below)."""
-    (tmp_path / "tiny.toml").write_text(TINY)
+def test_smoke_run_with_planted_model(x64, tmp_path, monkeypatch):
+    """The experiment end to end on the tiny config (float64, the gradient test's shapes),
+    learning replaced by the in-class model (the real learning runs in the slow CLI test
+    below)."""
+    text = TINY.replace("seeds = 2\n", 'seeds = 2\ndtype = "float64"\n', 1)
+    text = text.replace("steps = 3\n", "steps = 3\nbarrier_s = 3.2\nbarrier_weight_um = 20.0\n")
+    (tmp_path / "tiny.toml").write_text(text)
 
     def fake_learn(cfg, speed, band, progress):
         n = cfg.experiment.seeds
-        return [_inclass.true_model(8)] * n, [], [_inclass.x_r_avg()] * n, None, None
+        return [_f64_model()] * n, [], [_inclass.x_r_avg()] * n, None, None
 
     monkeypatch.setattr(PL, "learn", fake_learn)
     module, cfg = R.load_experiment(tmp_path / "tiny.toml")
+    assert cfg.tune == TUNE
     m = R.run_experiment(module, cfg, tmp_path / "out", progress=False)
     for f in ("table.md", "metrics.json", "loss_curve.png", "config.toml"):
         assert (tmp_path / "out" / f).is_file(), f
