@@ -13,6 +13,7 @@ from jaxpush import cli
 from jaxpush.config import ConfigError
 
 from .test_experiments import TINY as TINY_LEARN
+from .test_experiments import finite_numbers
 
 TINY = [
     *TINY_LEARN,
@@ -43,17 +44,6 @@ TINY = [
     "--set",
     "navigation.hold_s=2.0",
 ]
-
-
-def finite_numbers(x):
-    if isinstance(x, dict):
-        for v in x.values():
-            yield from finite_numbers(v)
-    elif isinstance(x, list):
-        for v in x:
-            yield from finite_numbers(v)
-    elif isinstance(x, float | int) and not isinstance(x, bool):
-        yield x
 
 
 def test_navigation_tiny(tmp_path):
