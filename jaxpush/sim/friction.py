@@ -60,13 +60,12 @@ class FrictionLaw(NamedTuple):
     cap: Array
 
 
-def _coefficients(v: Float[Array, "2"], law: FrictionLaw):
-    """(ζ_eff, g, c, v̂-free form): φ = ζ g v and Dφ = ζ g I + c v vᵀ."""
-    dt = v.dtype
+def _coefficients(r2: Array, law: FrictionLaw):
+    """(ζ_eff, g, c) at squared slip r2 = |v|²: φ = ζ g v and Dφ = ζ g I + c v vᵀ."""
+    dt = r2.dtype
     on = law.cap > 0
     zeta = jnp.where(on, law.drag, 0.0).astype(dt)
     cap = jnp.where(on, law.cap, 1.0).astype(dt)
-    r2 = jnp.sum(v * v)
     r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
     r = jnp.where(r2 > 0, r, 0.0)
     x = zeta * r / cap
@@ -85,13 +84,13 @@ def _coefficients(v: Float[Array, "2"], law: FrictionLaw):
 
 def friction_force(v_s: Float[Array, "2"], law: FrictionLaw) -> Float[Array, "2"]:
     """Wall force on the sphere, f = −φ(v_s) (pN), for slip v_s (µm/s)."""
-    zeta, g, _ = _coefficients(v_s, law)
+    zeta, g, _ = _coefficients(jnp.sum(v_s * v_s), law)
     return -zeta * g * v_s
 
 
 def friction_jacobian(v_s: Float[Array, "2"], law: FrictionLaw) -> Float[Array, "2 2"]:
     """Dφ(v_s) = −∂f/∂v_s (pN·s/µm): symmetric, eigenvalues in [0, ζ]."""
-    zeta, g, c = _coefficients(v_s, law)
+    zeta, g, c = _coefficients(jnp.sum(v_s * v_s), law)
     return zeta * g * jnp.eye(2, dtype=v_s.dtype) + c * v_s[:, None] * v_s[None, :]
 
 
@@ -113,25 +112,6 @@ class SlipSolution(NamedTuple):
     damping: Array
 
 
-def _blocks(v: Array, laws: FrictionLaw):
-    n = v.shape[0] // 2
-    vs = [v[2 * b : 2 * b + 2] for b in range(n)]
-    lb = [FrictionLaw(laws.drag[b], laws.cap[b]) for b in range(n)]
-    return vs, lb
-
-
-def _block_diag(blocks: list[Array]) -> Array:
-    n = len(blocks)
-    z = jnp.zeros((2, 2), blocks[0].dtype)
-    return jnp.block([[blocks[i] if i == j else z for j in range(n)] for i in range(n)])
-
-
-def _zeta_matrix(laws: FrictionLaw, n: int, dt) -> Array:
-    on = laws.cap > 0
-    z = jnp.where(on, laws.drag, 0.0).astype(dt)
-    return jnp.repeat(z, 2)
-
-
 def solve_slip(
     k_lin_inv: Float[Array, "m m"],
     v_lin: Float[Array, " m"],
@@ -140,49 +120,78 @@ def solve_slip(
 ) -> SlipSolution:
     """Solve K_lin⁻¹ (v − v_lin) − ζ v + φ(v) = 0 for the slips of n = m/2 contacts.
 
+    Written on scalars (m is 2 or 4): the Newton iteration is element-wise arithmetic only,
+    which XLA fuses into a few loops over a vmapped batch, where matrix-shaped intermediates
+    and batched products cost a kernel each.
+
     Args:
       k_lin_inv: inverse of the linear-friction slip mobility K_lin = B M_lin Bᵀ
-        (symmetric positive definite), pN·s/µm.
+        (symmetric positive definite; symmetrized here), pN·s/µm.
       v_lin: slips of the linear-friction problem, µm/s.
       laws: :class:`FrictionLaw` with fields of shape (n,).
       steps: Newton iterations (static).
     """
     dt = v_lin.dtype
-    n = v_lin.shape[0] // 2
-    zeta = _zeta_matrix(laws, n, dt)
-    k_inv = k_lin_inv - jnp.diag(zeta)  # frictionless slip resistance K⁻¹
+    m = v_lin.shape[0]
+    n = m // 2
+    contact = [i // 2 for i in range(m)]
+    lb = [FrictionLaw(laws.drag[b], laws.cap[b]) for b in range(n)]
+    on = [lb[b].cap > 0 for b in range(n)]
+    zeta = [jnp.where(on[contact[i]], lb[contact[i]].drag, 0.0).astype(dt) for i in range(m)]
+    k_lin = [[0.5 * (k_lin_inv[i, j] + k_lin_inv[j, i]) for j in range(m)] for i in range(m)]
+    vl = [v_lin[i] for i in range(m)]
+    # Frictionless slip resistance K⁻¹ = K_lin⁻¹ − ζ.
+    k_inv = [[k_lin[i][j] - (zeta[i] if i == j else 0.0) for j in range(m)] for i in range(m)]
+
     # Start: per contact, the larger of the linear answer and the saturated estimate
     # v0 − k F_cap along v̂_lin (v0 the frictionless slip, k the contact's own mobility).
-    vs, lb = _blocks(v_lin, laws)
     start = []
     for b in range(n):
-        vb = vs[b]
-        r2 = jnp.sum(vb * vb)
-        r = jnp.sqrt(jnp.where(r2 > 0, r2, 1.0))
-        u = jnp.where(r2 > 0, vb / r, jnp.zeros_like(vb))
-        r = jnp.where(r2 > 0, r, 0.0)
-        kb = 1.0 / (u @ k_inv[2 * b : 2 * b + 2, 2 * b : 2 * b + 2] @ u + (r2 <= 0))
-        zb = zeta[2 * b]
-        sat = (1.0 + kb * zb) * r - kb * jnp.where(laws.cap[b] > 0, laws.cap[b], 0.0)
-        start.append(u * jnp.maximum(r, sat))
-    v = jnp.concatenate(start)
+        x, y = vl[2 * b], vl[2 * b + 1]
+        r2 = x * x + y * y
+        pos = r2 > 0
+        r = jnp.where(pos, jnp.sqrt(jnp.where(pos, r2, 1.0)), 0.0)
+        ux = jnp.where(pos, x / jnp.where(pos, r, 1.0), 0.0)
+        uy = jnp.where(pos, y / jnp.where(pos, r, 1.0), 0.0)
+        i, j = 2 * b, 2 * b + 1
+        quad = ux * ux * k_inv[i][i] + 2.0 * ux * uy * k_inv[i][j] + uy * uy * k_inv[j][j]
+        kb = 1.0 / (quad + (~pos))
+        sat = (1.0 + kb * zeta[i]) * r - kb * jnp.where(on[b], lb[b].cap, 0.0)
+        scale = jnp.maximum(r, sat)
+        start += [ux * scale, uy * scale]
 
-    def residual_and_jacobian(v):
-        vs, lb = _blocks(v, laws)
-        phi = jnp.concatenate([-friction_force(vb, law) for vb, law in zip(vs, lb, strict=True)])
-        dphi = _block_diag([friction_jacobian(vb, law) for vb, law in zip(vs, lb, strict=True)])
-        res = k_lin_inv @ (v - v_lin) - zeta * v + phi
-        return res, k_inv + dphi, phi, dphi
+    def law_terms(v):
+        """φ(v) and Dφ(v) (block diagonal, as nested lists)."""
+        phi, dphi = [], [[0.0] * m for _ in range(m)]
+        for b in range(n):
+            i, j = 2 * b, 2 * b + 1
+            zb, g, c = _coefficients(v[i] * v[i] + v[j] * v[j], lb[b])
+            phi += [zb * g * v[i], zb * g * v[j]]
+            for p in (i, j):
+                for q in (i, j):
+                    dphi[p][q] = c * v[p] * v[q] + (zb * g if p == q else 0.0)
+        return phi, dphi
 
     def newton(_, v):
-        res, hess, _, _ = residual_and_jacobian(v)
-        return v - smallmat.spd_solve(0.5 * (hess + hess.T), res)
+        v = list(v)
+        phi, dphi = law_terms(v)
+        res = [
+            sum(k_lin[i][j] * (v[j] - vl[j]) for j in range(m)) - zeta[i] * v[i] + phi[i]
+            for i in range(m)
+        ]
+        hess = [[k_inv[i][j] + dphi[i][j] for j in range(m)] for i in range(m)]
+        step = smallmat.cholesky_solve(hess, res)
+        return tuple(v[i] - step[i] for i in range(m))
 
-    v = jax.lax.fori_loop(0, steps, newton, v)
-    _, hess, phi, dphi = residual_and_jacobian(v)
+    v = list(jax.lax.fori_loop(0, steps, newton, tuple(start)))
+    phi, dphi = law_terms(v)
+    zeros = jnp.zeros((), dt)
+    full = lambda rows: jnp.stack([jnp.stack([zeros + x for x in row]) for row in rows])  # noqa: E731
     return SlipSolution(
-        slip=v,
-        excess=zeta * v - phi,
-        hessian=0.5 * (hess + hess.T),
-        damping=jnp.diag(zeta) - dphi,
+        slip=jnp.stack(v),
+        excess=jnp.stack([zeta[i] * v[i] - phi[i] for i in range(m)]),
+        hessian=full([[k_inv[i][j] + dphi[i][j] for j in range(m)] for i in range(m)]),
+        damping=full(
+            [[(zeta[i] if i == j else 0.0) - dphi[i][j] for j in range(m)] for i in range(m)]
+        ),
     )

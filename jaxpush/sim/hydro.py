@@ -54,6 +54,7 @@ from jaxpush.sim import smallmat, wall_series
 __all__ = [
     "EVEN",
     "LUBRICATION_CUTOFF",
+    "LUBRICATION_FLOOR",
     "ODD",
     "InPlaneResistance",
     "LubricationFunctions",
@@ -460,7 +461,7 @@ def _wall_correction_block(w: WallCorrection) -> Float[Array, "6 6"]:
 # Sphere–sphere lubrication.
 
 LUBRICATION_CUTOFF = 1.0  # ξ_c: the lubrication terms vanish (C¹) at surface gap ξ_c · a
-_XI_FLOOR = 1.0e-3  # below a gap of 1e-3 a (5 nm for a = 5 µm) the terms are held constant
+LUBRICATION_FLOOR = 1.0e-3  # below a gap of 1e-3 a (5 nm for a = 5 µm) the terms are held constant
 
 
 class LubricationFunctions(NamedTuple):
@@ -493,7 +494,7 @@ def pair_lubrication(gap_over_a: ScalarLike) -> LubricationFunctions:
     xi = xi.astype(jnp.result_type(xi, float))
     xc = LUBRICATION_CUTOFF
     near = xi < xc
-    x = jnp.clip(xi, _XI_FLOOR, xc)
+    x = jnp.clip(xi, LUBRICATION_FLOOR, xc)
     inv = (xc - x) ** 2 / (4.0 * x * xc * xc)  # tapered 1/(4ξ)
     log = jnp.log(xc / x) + x / xc - 1.0  # tapered ln(1/ξ)
     zero = jnp.zeros_like(x)

@@ -83,6 +83,12 @@ from jaxpush import geometry
 from jaxpush._types import Array, Bool, Float, Key, Scalar, ScalarLike, Vec2
 from jaxpush.sim import friction, smallmat
 from jaxpush.sim.adler import adler_step
+from jaxpush.sim.mobility_table import (
+    TABLE_SIZE,
+    MobilityTable,
+    prepare_mobility_table,
+    table_mobility,
+)
 from jaxpush.sim.gains import (
     C_E,
     C_O,
@@ -356,15 +362,35 @@ class FullPlant(AbstractPlant):
     substeps: int = eqx.field(static=True, default=4)
     n_noise: ClassVar[int] = 5
 
-    def prepare(self, params: PlantParams | QuasiStaticTables) -> PlantParams:
+    table_size: int = eqx.field(static=True, default=TABLE_SIZE)
+
+    def prepare(self, params) -> PlantParams | MobilityTable:
+        """lubricated: the pair mobility tabulated (``sim.mobility_table``); rpb_effective:
+        the parameters (its mobility is assembled per sub-step)."""
+        if isinstance(params, MobilityTable):
+            return params
         if isinstance(params, QuasiStaticTables):
-            return params.params
+            params = params.params
+        if params.lubricated:
+            return prepare_mobility_table(params, self.table_size)
         return params
 
-    def step_with_noise(self, prepared: PlantParams, state: PlantState, u: Vec2, dt, xi):
+    def step_with_noise(self, prepared, state: PlantState, u: Vec2, dt, xi):
+        """``prepared`` from :meth:`prepare`; lubricated PlantParams as they are assemble
+        the mobility directly (the table's reference, slower)."""
+        if isinstance(prepared, MobilityTable):
+            return _full_step_lubricated(
+                prepared.params, state, u, dt, xi, lambda d: table_mobility(prepared, d)
+            )
         if prepared.lubricated:
-            return _full_step_lubricated(prepared, state, u, dt, xi)
+            return _full_step_lubricated(prepared, state, u, dt, xi, lambda d: _direct(prepared, d))
         return _full_step_rpb(prepared, state, u, dt, xi)
+
+
+def _direct(p: PlantParams, d: Scalar):
+    """(M_even, M_odd, ∂M_even/∂d) assembled at d (µm)."""
+    (m_e, m_o), (dm_e, _) = jax.jvp(lambda dd: local_mobility(p, dd), (d,), (jnp.ones_like(d),))
+    return m_e, m_o, dm_e
 
 
 def _full_step_rpb(p: PlantParams, state: PlantState, u: Vec2, dt, xi):
@@ -446,15 +472,16 @@ def _local_divergence(m_even, m_odd, dm_even, d: Scalar) -> Float[Array, "4"]:
     return dg0 + (a_g1 + g0) / d
 
 
-def _full_step_lubricated(p: PlantParams, state: PlantState, u: Vec2, dt, xi):
-    """lubricated sub-step, in the pair's local frame (see the module docstring)."""
+def _full_step_lubricated(p: PlantParams, state: PlantState, u: Vec2, dt, xi, mobility):
+    """lubricated sub-step, in the pair's local frame (see the module docstring);
+    ``mobility(d)`` gives (M_even, M_odd, ∂M_even/∂d) at centre distance d."""
     dtype = state.x_a.dtype
     uhat, omega = _update_uhat(u, state.uhat)
     x_r = state.x_u - state.x_a
     d = geometry.safe_norm(x_r)
     e = geometry.unit(x_r)
     t = jnp.stack([-e[1], e[0]])
-    (m_e, m_o), (dm_e, _) = jax.jvp(lambda dd: local_mobility(p, dd), (d,), (jnp.ones_like(d),))
+    m_e, m_o, dm_e = mobility(d)
     a = jnp.asarray(p.radius, dtype)
     b_e, b_o = contact_rows(a)
     laws = friction_laws(p)

@@ -202,5 +202,5 @@ def _index(tree, i: int):
 
 
 def plant_radius(prepared) -> Float[Array, ""]:
-    """Sphere radius from PlantParams or QuasiStaticTables."""
-    return prepared.params.radius if hasattr(prepared, "table") else prepared.radius
+    """Sphere radius from PlantParams or a plant's prepared tables."""
+    return getattr(prepared, "params", prepared).radius

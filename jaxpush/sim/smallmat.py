@@ -24,18 +24,18 @@ def inv2(m: Float[Array, "2 2"]) -> Float[Array, "2 2"]:
     return jnp.stack([jnp.stack([m[1, 1], -m[0, 1]]), jnp.stack([-m[1, 0], m[0, 0]])]) / det
 
 
-def _cholesky_rows(a: Float[Array, "n n"]) -> list[list]:
-    n = a.shape[0]
+def _cholesky_rows(a) -> list[list]:
+    n = len(a)
     low = [[None] * n for _ in range(n)]
     for j in range(n):
-        s = a[j, j]
+        s = a[j][j]
         for k in range(j):
             s = s - low[j][k] * low[j][k]
         d = jnp.sqrt(s)
         low[j][j] = d
         inv_d = 1.0 / d
         for i in range(j + 1, n):
-            s = a[i, j]
+            s = a[i][j]
             for k in range(j):
                 s = s - low[i][k] * low[j][k]
             low[i][j] = s * inv_d
@@ -76,9 +76,13 @@ def _backward(low, y):
 
 
 def cholesky_solve(a: Float[Array, "n n"], b: Float[Array, " n"]) -> Float[Array, " n"]:
-    """x with a x = b for symmetric positive definite a."""
+    """x with a x = b for symmetric positive definite a (its lower triangle is read).
+
+    ``a`` and ``b`` may also be nested lists of scalars (rows), for callers that keep a
+    small system as scalars; then the result is a list."""
     low = _cholesky_rows(a)
-    return jnp.stack(_backward(low, _forward(low, b)))
+    x = _backward(low, _forward(low, b))
+    return x if isinstance(b, list) else jnp.stack(x)
 
 
 @jax.custom_jvp

@@ -25,6 +25,7 @@ LAYERS = {
     "jaxpush.sim.friction": 1,
     "jaxpush.sim.adler": 1,
     "jaxpush.sim.mobility": 1.4,
+    "jaxpush.sim.mobility_table": 1.5,
     "jaxpush.sim.gains": 1.6,
     "jaxpush.data": 1,
     "jaxpush.model": 2,

@@ -59,7 +59,8 @@ def _compile(plant, prepare):
 
 @pytest.fixture(scope="module")
 def full():
-    return _compile(P.FullPlant(substeps=2), lambda p: p)
+    plant = P.FullPlant(substeps=2)
+    return _compile(plant, jax.jit(plant.prepare))  # lubricated: the mobility table
 
 
 @pytest.fixture(scope="module")

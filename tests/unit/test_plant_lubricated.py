@@ -56,7 +56,8 @@ def _compile(plant, prepare):
 
 @pytest.fixture(scope="module")
 def full():
-    return _compile(P.FullPlant(substeps=2), lambda p: p)
+    plant = P.FullPlant(substeps=2)
+    return _compile(plant, jax.jit(plant.prepare))  # lubricated: the mobility table
 
 
 @pytest.fixture(scope="module")
@@ -269,13 +270,16 @@ def _dense_mobility(p, x_a, x_u):
 
 
 @pytest.mark.slow
-def test_noise_covariance_and_ito_drift(x64):
+@pytest.mark.parametrize("mobility", ["direct", "table"])
+def test_noise_covariance_and_ito_drift(x64, mobility):
     """One full-plant sub-step at u = 0, no steric force, T > 0, object at s = 1.15:
     (i) the Brownian increments of (x_a, Ω_a·n̂, x_u) have covariance 2 k_BT M dt exactly
     (columns read off with unit normal draws); (ii) with zero draws the displacement is
-    the Itô drift k_BT ∇·M dt, against central differences of the dense mobility."""
-    p = _params(jnp.float64, steric_force=0.0)
+    the Itô drift k_BT ∇·M dt, against central differences of the dense mobility. Both
+    with the mobility assembled per step and read from the plant's table."""
     plant = P.FullPlant(substeps=1)
+    p = _params(jnp.float64, steric_force=0.0)
+    prepared = p if mobility == "direct" else jax.jit(plant.prepare)(p)
     step = jax.jit(plant.step_with_noise)
     x_a, x_u = np.array([1.0, -2.0]), np.array([1.0 + 11.5 * 0.8, -2.0 + 11.5 * 0.6])
     st = plant.init(p, jnp.asarray(x_a), jnp.asarray(x_u))
@@ -284,7 +288,7 @@ def test_noise_covariance_and_ito_drift(x64):
     u = jnp.zeros(2)
 
     def disp(xi):
-        new, _ = step(p, st, u, dt, jnp.asarray(xi))
+        new, _ = step(prepared, st, u, dt, jnp.asarray(xi))
         rot = -(float(new.phi) - float(st.phi))  # u = 0: Φ changes by −rotation
         return np.concatenate([np.asarray(new.x_a) - x_a, [rot], np.asarray(new.x_u) - x_u])
 
