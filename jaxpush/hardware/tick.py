@@ -568,8 +568,9 @@ def make_tick(
     Latency: a tick costs one executable call (exact) — the floor of an XLA CPU dispatch —
     plus a few µs of NumPy. Call ``jax.config.update("jax_cpu_enable_async_dispatch",
     False)`` before the first JAX computation (jax 0.10 does not read the environment
-    variable JAX_CPU_ENABLE_ASYNC_DISPATCH): the step then runs on the calling thread instead of being handed to
-    a worker thread and waited for, which halves the tick on a CPU.
+    variable JAX_CPU_ENABLE_ASYNC_DISPATCH): the step then runs on the calling thread
+    instead of being handed to a worker thread and waited for, which halves the tick on a
+    CPU.
     """
     return ControllerTick(
         controller,

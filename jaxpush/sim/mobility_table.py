@@ -105,9 +105,8 @@ def table_mobility(tb: MobilityTable, d: Scalar):
     v0, v1 = tb.values[i], tb.values[i + 1]
     m0, m1 = tb.slopes[i] * h, tb.slopes[i + 1] * h
     t2, t3 = t * t, t * t * t
-    val = (
-        (2 * t3 - 3 * t2 + 1) * v0 + (t3 - 2 * t2 + t) * m0 + (-2 * t3 + 3 * t2) * v1 + (t3 - t2) * m1
-    )
+    val = (2 * t3 - 3 * t2 + 1) * v0 + (t3 - 2 * t2 + t) * m0
+    val = val + (3 * t2 - 2 * t3) * v1 + (t3 - t2) * m1
     dval_dx = ((6 * t2 - 6 * t) * (v0 - v1) + (3 * t2 - 4 * t + 1) * m0 + (3 * t2 - 2 * t) * m1) / h
     # dx/dd = 2a / (d (d − 2a)); zero outside the table, where the end values are held.
     dx_dd = jnp.where(inside, two_a / (dc * jnp.where(inside, dc - two_a, 1.0)), 0.0)

@@ -83,12 +83,6 @@ from jaxpush import geometry
 from jaxpush._types import Array, Bool, Float, Key, Scalar, ScalarLike, Vec2
 from jaxpush.sim import friction, smallmat
 from jaxpush.sim.adler import adler_step
-from jaxpush.sim.mobility_table import (
-    TABLE_SIZE,
-    MobilityTable,
-    prepare_mobility_table,
-    table_mobility,
-)
 from jaxpush.sim.gains import (
     C_E,
     C_O,
@@ -116,6 +110,12 @@ from jaxpush.sim.mobility import (
     scatter_slip,
     slip_from,
     step_out_frequency,
+)
+from jaxpush.sim.mobility_table import (
+    TABLE_SIZE,
+    MobilityTable,
+    prepare_mobility_table,
+    table_mobility,
 )
 from jaxpush.sim.params import (
     BOLTZMANN_PN_UM,
