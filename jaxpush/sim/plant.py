@@ -332,28 +332,44 @@ class QuasiStaticPlant(AbstractPlant):
 
 def _quasi_static_velocities(p: PlantParams, v: Array, un: Scalar, ut: Scalar, f_pair: Scalar):
     """lubricated quasi-static step: local (normal, tangential) velocities of object and
-    robot from the interpolated row v, rolling components (un, ut) and the pair force."""
+    robot from the interpolated row v, rolling components (un, ut) and the pair force.
+
+    Written on the row's scalars (no matrix-shaped intermediates, no batched products), so
+    that a vmapped step compiles to a few fused loops."""
     a = jnp.asarray(p.radius, v.dtype)
-    n_even, c_even = v[N_E], v[C_E].reshape(3, 3)
-    n_odd, c_odd = v[N_O], v[C_O].reshape(4, 4)
-    z = jnp.zeros((), v.dtype)
-    f_even = jnp.stack([-f_pair, f_pair, z])
-    q_even = n_even * un + c_even @ f_even  # (U_ax, U_ux, Ω_uy)
-    q_odd = n_odd * ut  # (U_ay, U_uy, Ω_ux, Ω_uz)
-    # Slip rows over the free coordinates; the robot's prescribed rotation adds −aω û.
-    one = jnp.ones((), v.dtype)
-    b_even = jnp.stack([jnp.stack([one, z, z]), jnp.stack([z, one, -a])])
-    b_odd = jnp.stack([jnp.stack([one, z, z, z]), jnp.stack([z, one, a, z])])
-    v_lin = slip_from(
-        b_even @ q_even - jnp.stack([a * un, z]), b_odd @ q_odd - jnp.stack([a * ut, z])
-    )
-    k_even = b_even @ c_even @ b_even.T
-    k_odd = b_odd @ c_odd @ b_odd.T
-    k_inv = scatter_slip(smallmat.inv2(k_even), smallmat.inv2(k_odd))
+    n_e = [v[N_E][i] for i in range(3)]
+    c_e = [[v[C_E][3 * i + j] for j in range(3)] for i in range(3)]
+    n_o = [v[N_O][i] for i in range(4)]
+    c_o = [[v[C_O][4 * i + j] for j in range(4)] for i in range(4)]
+
+    def mv(m, x):  # m @ x on lists; None entries of x are zeros
+        return [sum(r[j] * x[j] for j in range(len(x)) if x[j] is not None) for r in m]
+
+    # Even coordinates (U_ax, U_ux, Ω_uy); odd (U_ay, U_uy, Ω_ux, Ω_uz).
+    q_e = [n * un + f for n, f in zip(n_e, mv(c_e, [-f_pair, f_pair, None]), strict=True)]
+    q_o = [n * ut for n in n_o]
+    # Contact slips (robot, object) = B q; the robot's prescribed rotation adds −aω û.
+    # B_even = [[1, 0, 0], [0, 1, −a]], B_odd = [[1, 0, 0, 0], [0, 1, a, 0]].
+    v_lin = jnp.stack([q_e[0] - a * un, q_o[0] - a * ut, q_e[1] - a * q_e[2], q_o[1] + a * q_o[2]])
+    # K = B C Bᵀ per block (2×2), inverted in closed form.
+    k_e = [
+        [c_e[0][0], c_e[0][1] - a * c_e[0][2]],
+        [c_e[1][0] - a * c_e[2][0], c_e[1][1] - a * (c_e[1][2] + c_e[2][1]) + a * a * c_e[2][2]],
+    ]
+    k_o = [
+        [c_o[0][0], c_o[0][1] + a * c_o[0][2]],
+        [c_o[1][0] + a * c_o[2][0], c_o[1][1] + a * (c_o[1][2] + c_o[2][1]) + a * a * c_o[2][2]],
+    ]
+    k_inv = scatter_slip(smallmat.inv2(_mat(k_e)), smallmat.inv2(_mat(k_o)))
     g = friction.solve_slip(0.5 * (k_inv + k_inv.T), v_lin, friction_laws(p)).excess
-    q_even = q_even + c_even @ (b_even.T @ jnp.stack([g[0], g[2]]))
-    q_odd = q_odd + c_odd @ (b_odd.T @ jnp.stack([g[1], g[3]]))
-    return jnp.stack([q_even[1], q_odd[1]]), jnp.stack([q_even[0], q_odd[0]])
+    # The excess friction acts through Bᵀ: q += C Bᵀ g.
+    q_e = [q + d for q, d in zip(q_e, mv(c_e, [g[0], g[2], -a * g[2]]), strict=True)]
+    q_o = [q + d for q, d in zip(q_o, mv(c_o, [g[1], g[3], a * g[3], None]), strict=True)]
+    return jnp.stack([q_e[1], q_o[1]]), jnp.stack([q_e[0], q_o[0]])
+
+
+def _mat(rows) -> Array:
+    return jnp.stack([jnp.stack(r) for r in rows])
 
 
 class FullPlant(AbstractPlant):
