@@ -38,6 +38,7 @@ import numpy as np
 
 from jaxpush import config as C
 from jaxpush import control, pipeline, plots, tree
+from jaxpush import episode as ep
 from jaxpush import tune as T
 from jaxpush.config import ConfigError
 from jaxpush.progress import progress_bar
@@ -220,7 +221,7 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     rig = pipeline.setup(cfg.plant, cfg.camera, cfg.experiment.dtype)
     noise_keys = np.repeat(np.asarray(pipeline.noise_keys(seeds)), len(test), axis=0)
     b_noisy = b_test._replace(
-        params=tree.stack([T.prepare(plant, rig.params)] * len(noise_keys)),
+        params=tree.stack([ep.prepare(plant, rig.params)] * len(noise_keys)),
         camera=tree.stack([rig.camera] * len(noise_keys)),
         key=jnp.asarray(noise_keys),
     )

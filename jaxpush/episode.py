@@ -57,10 +57,12 @@ __all__ = [
     "initial_positions",
     "make_track",
     "metrics_from_positions",
+    "prepare",
     "run",
     "run_batch",
 ]
 
+prepare = ro.prepare
 PATH_SPACING_UM = 0.5  # polyline spacing of the path metrics
 WINDOW = 16  # path vertices searched ahead by the progress index (8 µm at 0.5 µm)
 

@@ -378,7 +378,7 @@ def track(
     n = len(seeds)
     episodes = ep.TrackingEpisode(
         controller=ctrls,
-        params=tree.stack([rig.params] * n),
+        params=tree.stack([ep.prepare(rig.plant, rig.params)] * n),  # tables built once
         camera=tree.stack([rig.camera] * n),
         track=tree.stack([trk] * n),
         x_a0=jnp.asarray(np.stack([a for a, _ in starts]), dtype),

@@ -38,7 +38,6 @@ __all__ = [
     "evaluate",
     "make_batch",
     "optimizer",
-    "prepare",
     "set_gains",
     "step",
     "trajectory_set",
@@ -51,8 +50,6 @@ GAINS = ("alpha", "lam", "tau1", "tau2")
 # the quasi-static lubricated plant, float32), rounded up (tests/unit/test_budgets.py).
 GRAD_SCALARS_PER_PERIOD = 6144
 
-prepare = eqx.filter_jit(lambda plant, params: plant.prepare(params))  # plant: static
-
 
 def deterministic(plant_cfg: pl.PlantConfig, camera_cfg: cam.CameraConfig, dtype=jnp.float32):
     """(plant, prepared parameters, camera) at T = 0 with a noise-free, loss-free camera:
@@ -60,7 +57,8 @@ def deterministic(plant_cfg: pl.PlantConfig, camera_cfg: cam.CameraConfig, dtype
     p = dataclasses.replace(plant_cfg, temperature_k=0.0)
     c = dataclasses.replace(camera_cfg, noise_px=0.0, dropout=0.0)
     plant = pl.make_plant(p)
-    return plant, prepare(plant, pl.params_from_config(p, dtype)), cam.params_from_config(c, dtype)
+    prepared = ep.prepare(plant, pl.params_from_config(p, dtype))
+    return plant, prepared, cam.params_from_config(c, dtype)
 
 
 class Barrier(NamedTuple):

@@ -43,7 +43,7 @@ from jaxpush.config import ConfigError
 from jaxpush.data import Dataset, DropReport
 from jaxpush.sim import camera as cam
 from jaxpush.sim.plant import AbstractPlant
-from jaxpush.sim.rollout import Episode, Step, plant_radius, rollout
+from jaxpush.sim.rollout import Episode, Step, plant_radius, prepare, rollout
 
 __all__ = [
     "RECORD_SCALARS_PER_PERIOD",
@@ -320,7 +320,7 @@ def collect_many(
 ) -> list[tuple[Dataset, CollectReport]]:
     """One training set per key (a seed): ``cfg.n_tracks`` tracks each, all seeds' tracks
     simulated in one batched program. Seed i's data depend on ``keys[i]`` only."""
-    prepared = jax.jit(plant.prepare)(params)  # offline entry point: jit the one-time tables
+    prepared = prepare(plant, params)  # offline entry point: the one-time tables, jitted
     a = plant_radius(prepared)
     frame_rate = float(camera.frame_rate)
     policy = exploration_policy(cfg, a, frame_rate)

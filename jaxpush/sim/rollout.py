@@ -37,7 +37,11 @@ from jaxpush._types import Array, Bool, Float, Key, Observation, Reference, Scal
 from jaxpush.sim import camera as cam
 from jaxpush.sim.plant import AbstractPlant, PlantInfo, PlantState
 
-__all__ = ["Episode", "RolloutResult", "Step", "plant_radius", "rollout"]
+__all__ = ["Episode", "RolloutResult", "Step", "plant_radius", "prepare", "rollout"]
+
+# The plant's one-time preparation (its tables), jitted: one compile per plant (static) and
+# parameter dtype, shared by every caller that prepares outside its own program.
+prepare = eqx.filter_jit(lambda plant, params: plant.prepare(params))
 
 
 class Episode(NamedTuple):
