@@ -25,6 +25,9 @@ Hydrodynamic models (``PlantParams.hydro``, static; see ``jaxpush.sim.params``):
   slips (κ = U/(aω) ≈ 0.2 at 1 Hz), so it pushes on the fluid with a net force as well as
   a torque. Computations run in the pair's local frame, where the mirror symmetry splits
   the ten in-plane coordinates into a 4×4 and a 6×6 block (small unrolled solves only).
+  The full plant reads M_lin(d) and its d-derivative from a table built once by
+  ``FullPlant.prepare`` (``jaxpush.sim.mobility_table``: cubic Hermite in ln(1 − 1/s),
+  ≲ 1e-8 of the direct assembly, which remains available by passing PlantParams).
   M_lin denotes the mobility with each friction replaced by its linear part; the
   nonlinear remainder is solved per step (``friction.solve_slip``).
 * ``"rpb_effective"``. Rotne–Prager–Blake at the effective heights h_a = h_u = 1.5 a, no
