@@ -13,7 +13,7 @@ hold), cut to the episode length asked for. float32.
 Episodes are :class:`jaxpush.episode.TrackingEpisode` run by :func:`jaxpush.episode.run`
 (the one composition camera → controller → plant → metrics): :func:`batch_program` vmaps it
 over initial robot positions and noise keys, the rest of the episode shared by every lane
-(the quasi-static tables prepared once, outside the program, as ``jaxpush.sweep`` does);
+(each plant's tables prepared once, outside the program, as ``jaxpush.sweep`` does);
 :func:`step_program` is one control period of the same composition for a Python loop.
 """
 
@@ -64,6 +64,7 @@ class Rig(NamedTuple):
       hydro: "lubricated" or "rpb_effective".
       plant, full_plant: the quasi-static and the full plant (static).
       params: PlantParams.  tables: the quasi-static plant's prepared tables.
+      full_tables: the full plant's prepared parameters (lubricated: its mobility table).
       camera: CameraParams.  controller: the AdaptiveQP.  standoff_um: its x_r^avg.
       traj: the letter's trajectory (uncut).  lookahead: reference lookahead, periods.
     """
@@ -73,6 +74,7 @@ class Rig(NamedTuple):
     full_plant: pl.AbstractPlant
     params: pl.PlantParams
     tables: Any
+    full_tables: Any
     camera: cam.CameraParams
     controller: control.AbstractController
     standoff_um: float
@@ -89,7 +91,8 @@ def make_rig(hydro: str = "lubricated", letter: str = "I") -> Rig:
     params = pl.params_from_config(cfg, dtype)
     plant = pl.make_plant(cfg)
     full_plant = pl.make_plant(dataclasses.replace(cfg, kind="full"))
-    tables = jax.jit(plant.prepare)(params)
+    tables = ro.prepare(plant, params)
+    full_tables = ro.prepare(full_plant, params)
     camera_cfg = cam.CameraConfig(frame_rate_hz=10.0)
     camera = cam.params_from_config(camera_cfg, dtype)
     standoff = oracle.standoff_um(params) or STANDOFF_UM
@@ -100,7 +103,9 @@ def make_rig(hydro: str = "lubricated", letter: str = "I") -> Rig:
     dt = float(camera.period)
     traj = trajectories.letter(letter, SPEED_UM_S, dt, HEIGHT_UM, hold_s=HOLD_S)
     la = trajectories.lookahead_steps(LOOKAHEAD_UM, SPEED_UM_S, dt)
-    return Rig(hydro, plant, full_plant, params, tables, camera, ctrl, standoff, traj, la)
+    return Rig(
+        hydro, plant, full_plant, params, tables, full_tables, camera, ctrl, standoff, traj, la
+    )
 
 
 def periods(rig: Rig, steps: int) -> int:
@@ -110,7 +115,7 @@ def periods(rig: Rig, steps: int) -> int:
 
 def shared_episode(rig: Rig, steps: int, params=None) -> ep.TrackingEpisode:
     """The episode every lane shares: the first ``steps`` periods of the letter (0: all) and
-    ``params`` (default: the quasi-static tables; the full plant takes ``rig.params``);
+    ``params`` (default: the quasi-static tables; the full plant takes ``rig.full_tables``);
     x_a0 and key are per lane (:func:`batch_inputs`)."""
     traj = trajectories.cut(rig.traj, periods(rig, steps))
     track = ep.make_track(traj, rig.lookahead, jnp.float32)

@@ -77,7 +77,7 @@ def _loop(plant, shared, repeats: int) -> dict:
 
 
 def _plant(plant, rig, full: bool, batches, steps, loop_steps, repeats) -> dict:
-    params = rig.params if full else rig.tables
+    params = rig.full_tables if full else rig.tables
     batched = _batched(plant, R.shared_episode(rig, steps, params), batches, repeats)
     loop = _loop(plant, R.shared_episode(rig, loop_steps, params), repeats)
     best = max(r["episode_steps_per_s"]["median"] for r in batched.values())
