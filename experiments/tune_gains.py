@@ -194,15 +194,19 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     opt_state = opt.init(theta)
     losses, errors, barriers, grads = [], [], [], []
     best = (math.inf, theta)
+    stopped = None  # a non-finite loss or gradient ends the tuning as a reported result
     bar = progress_bar(tune.steps, "tune", disable=not progress)
     t1 = time.perf_counter()
-    for _ in range(tune.steps):
+    for k in range(tune.steps):
         new, opt_state, loss, terms, g = T.step(
             theta, opt_state, names, b_train, plant, barrier, opt
         )
         loss = float(loss)
         if not math.isfinite(loss) or not np.all(np.isfinite(np.asarray(g))):
-            raise FloatingPointError(f"tune: non-finite loss {loss} or gradient {np.asarray(g)}")
+            stopped = {"step": k, "loss": loss if math.isfinite(loss) else None}
+            if math.isfinite(loss) and loss < best[0]:
+                best = (loss, theta)
+            break
         if loss < best[0]:
             best = (loss, theta)  # the loss was evaluated at θ before the update
         losses.append(loss)
@@ -239,11 +243,13 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
         "gains": names,
         "hand_set": dict(zip(names, hand.tolist(), strict=True)),
         "tuned": dict(zip(names, tuned.tolist(), strict=True)),
-        "loss_first": losses[0],
-        "loss_best": best[0],
+        "loss_first": losses[0] if losses else (stopped or {}).get("loss"),
+        "loss_best": best[0] if math.isfinite(best[0]) else None,
         "loss_curve": losses,
         "error_curve": errors,
-        "grad_first": grads[0],
+        "grad_first": grads[0] if grads else None,
+        "grad_max_abs_curve": [float(np.max(np.abs(gk))) for gk in grads],
+        "stopped": stopped,
         "eval": evals,
         "train_trajectories": [lbl for lbl, _ in train],
         "test_trajectories": [lbl for lbl, _ in test],
@@ -297,8 +303,22 @@ def table(cfg: Config, m: dict) -> str:
         + markdown_table(head, rows)
         + f"\nTraining: {', '.join(m['train_trajectories'])}; held out: "
         f"{', '.join(m['test_trajectories'])}. Errors are means over seeds × trajectories "
-        f"(± std). Loss {m['loss_first']:.4g} → {m['loss_best']:.4g} in {len(m['loss_curve'])} "
-        f"Adam steps ({m['tune_time_s']:.1f} s). One learned model per seed.\n"
+        f"(± std). {_loss_line(m)} One learned model per seed.\n"
+    )
+
+
+def _loss_line(m: dict) -> str:
+    steps = f"{len(m['loss_curve'])} Adam steps ({m['tune_time_s']:.1f} s)"
+    stop = m.get("stopped")
+    if not stop:
+        return f"Loss {m['loss_first']:.4g} → {m['loss_best']:.4g} in {steps}."
+    g = m.get("grad_max_abs_curve") or []
+    seen = f"; the largest gradient component before it {max(g):.3g}" if g else ""
+    loss = f"loss {stop['loss']:.4g}" if stop.get("loss") is not None else "non-finite loss"
+    return (
+        f"Tuning stopped at Adam step {stop['step']}: non-finite gradient ({loss}){seen}; "
+        f"the closed-loop gradient over {m['periods']} periods is not usable here, and "
+        f"'tuned' is the best θ evaluated before the stop ({steps})."
     )
 
 

@@ -145,29 +145,33 @@ def test_tune_section_rejects_bad_values(tmp_path, capsys, override, field):
     assert not (tmp_path / "o").exists()  # nothing written
 
 
+def _fake_learn(cfg, speed, band, progress):
+    n = cfg.experiment.seeds
+    return pipeline.Learned(
+        seeds=cfg.experiment.seed_list,
+        models=[_f64_model()] * n,
+        etests=[],
+        x_r_avg_um=np.full(n, _inclass.x_r_avg()),
+        datasets=[],
+        reports=[],
+        fitted=None,
+    )
+
+
+def _tiny_f64(tmp_path):
+    text = TINY.replace("seeds = 2\n", 'seeds = 2\ndtype = "float64"\n', 1)
+    text = text.replace("steps = 3\n", "steps = 3\nbarrier_s = 3.2\nbarrier_weight_um = 20.0\n")
+    (tmp_path / "tiny.toml").write_text(text)
+    return R.load_experiment(tmp_path / "tiny.toml")
+
+
 @pytest.mark.slow
 def test_smoke_run_with_planted_model(x64, tmp_path, monkeypatch):
     """The experiment end to end on the tiny config (float64, the gradient test's shapes),
     learning replaced by the in-class model (the real learning runs in the slow CLI test
     below)."""
-    text = TINY.replace("seeds = 2\n", 'seeds = 2\ndtype = "float64"\n', 1)
-    text = text.replace("steps = 3\n", "steps = 3\nbarrier_s = 3.2\nbarrier_weight_um = 20.0\n")
-    (tmp_path / "tiny.toml").write_text(text)
-
-    def fake_learn(cfg, speed, band, progress):
-        n = cfg.experiment.seeds
-        return pipeline.Learned(
-            seeds=cfg.experiment.seed_list,
-            models=[_f64_model()] * n,
-            etests=[],
-            x_r_avg_um=np.full(n, _inclass.x_r_avg()),
-            datasets=[],
-            reports=[],
-            fitted=None,
-        )
-
-    monkeypatch.setattr(pipeline, "learn", fake_learn)
-    module, cfg = R.load_experiment(tmp_path / "tiny.toml")
+    monkeypatch.setattr(pipeline, "learn", _fake_learn)
+    module, cfg = _tiny_f64(tmp_path)
     m = R.run_experiment(module, cfg, tmp_path / "out", progress=False)
     for f in ("table.md", "metrics.json", "loss_curve.png", "config.toml"):
         assert (tmp_path / "out" / f).is_file(), f
@@ -177,6 +181,30 @@ def test_smoke_run_with_planted_model(x64, tmp_path, monkeypatch):
     for label in ("hand-set", "tuned"):
         assert np.isfinite(ev[label]["T=0"]["mean_time_error_um"])
     assert "hand-set (paper)" in (tmp_path / "out" / "table.md").read_text()
+
+
+@pytest.mark.slow
+def test_non_finite_gradient_stops_the_tuning_as_a_result(x64, tmp_path, monkeypatch):
+    """A NaN gradient at step 1 (as exploding closed-loop gradients give) ends the tuning:
+    the run completes, records the step, keeps the best θ seen and says so in the table."""
+    monkeypatch.setattr(pipeline, "learn", _fake_learn)
+    real = TG.step
+    calls = []
+
+    def step(theta, *args):
+        out = real(theta, *args)
+        calls.append(1)
+        return out if len(calls) == 1 else (*out[:4], out[4] * jnp.nan)
+
+    monkeypatch.setattr(TG, "step", step)
+    module, cfg = _tiny_f64(tmp_path)
+    m = R.run_experiment(module, cfg, tmp_path / "out", progress=False)
+    assert m["stopped"]["step"] == 1 and len(m["loss_curve"]) == 1
+    assert np.isfinite(m["loss_best"]) and len(m["grad_max_abs_curve"]) == 1
+    assert (
+        "Tuning stopped at Adam step 1: non-finite gradient"
+        in (tmp_path / "out" / "table.md").read_text()
+    )
 
 
 @pytest.mark.slow  # real collect + fit per seed
