@@ -19,6 +19,7 @@ runs (``--only`` empty and ``--no-run``) only regenerates the blocks.
 
 import dataclasses
 import re
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -136,6 +137,10 @@ def run_result(r: Result, out: Path, quick: bool, progress: bool) -> float:
 
         _, cfg = load_experiment(cfg_path, overrides)
         axes = [sweep.parse_axis(g) for g in r.grid]
+        # A sweep resumes the points on record in its folder; regenerating must not reuse
+        # points an earlier commit computed.
+        if out.is_dir():
+            shutil.rmtree(out)
         run_sweep(cfg, axes, out, progress=progress, force=True)
     else:
         module, cfg = load_experiment(cfg_path, overrides)
