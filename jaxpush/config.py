@@ -49,6 +49,7 @@ __all__ = [
     "replace_path",
     "spec",
     "to_dict",
+    "toml_value",
 ]
 
 
@@ -407,7 +408,8 @@ def replace_path(obj: T, dotted: str, value: Any) -> T:
     return from_dict(type(obj), data)
 
 
-def _toml_value(v: Any) -> str:
+def toml_value(v: Any) -> str:
+    """One value as TOML text (bool, number, string, or a list of them)."""
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, int | float):
@@ -415,7 +417,7 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, list | tuple):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
     raise TypeError(f"cannot write {v!r} as TOML")
 
 
@@ -425,7 +427,7 @@ def _dump_table(data: Mapping[str, Any], prefix: str, lines: list[str]) -> None:
     if prefix and scalars:
         lines.append(f"[{prefix}]")
     for k, v in scalars.items():
-        lines.append(f"{k} = {_toml_value(v)}")
+        lines.append(f"{k} = {toml_value(v)}")
     if scalars:
         lines.append("")
     for k, v in tables.items():

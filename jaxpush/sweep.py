@@ -77,6 +77,7 @@ from jaxpush import config as C
 from jaxpush import io
 from jaxpush.config import ConfigError
 from jaxpush.episode import TrackingEpisode as Episode
+from jaxpush.episode import prepare as prepare_plant
 from jaxpush.episode import run as run_episode
 from jaxpush.progress import progress_bar
 from jaxpush.sim.plant import AbstractPlant, PlantParams
@@ -255,7 +256,6 @@ class Runner:
         self.n_compiles = 0
         self.n_calls = 0
         self._programs: dict = {}
-        self._prepare: dict = {}
 
     # -- group layout ------------------------------------------------------------------
 
@@ -283,8 +283,7 @@ class Runner:
     def _apply(self, plant, eps: list[Episode], prepare: bool) -> list[Episode]:
         if not prepare:
             return eps
-        fn = self._prepare.setdefault(plant, jax.jit(plant.prepare))
-        prep = jax.tree_util.tree_map(np.asarray, fn(eps[0].params))
+        prep = jax.tree_util.tree_map(np.asarray, prepare_plant(plant, eps[0].params))
         return [e._replace(params=prep) for e in eps]
 
     def _program(self, plant, treedef, batched, shapes, size) -> Callable:

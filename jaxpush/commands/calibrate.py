@@ -25,7 +25,6 @@ any work):
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
@@ -91,29 +90,11 @@ def plant_config(radius_um: float, overrides: list[str]) -> tuple[PlantConfig, l
 
 
 def check_curve(path: str | Path, curve: K.SpeedCurve, free: list[str]) -> None:
-    """FileFormatError naming ``path`` unless the curve can determine the ``free`` keys."""
-    freqs, medians, _ = K.distinct_frequencies(curve)
-    if len(freqs) < len(free):
-        listed = ", ".join(f"{f:g}" for f in freqs)
-        raise io.FileFormatError(
-            f"{path}: {len(freqs)} distinct frequencies ({listed} Hz), fewer than the "
-            f"{len(free)} free parameters ({', '.join(free)}); measure more frequencies or "
-            "hold parameters fixed with --set plant.KEY=V"
-        )
-    zero = freqs[~(medians > 0)]
-    if len(zero):
-        raise io.FileFormatError(
-            f"{path}: the median speed at {zero[0]:g} Hz is 0 µm/s; the fit compares relative "
-            "speeds (a robot that does not move there says nothing about its rolling)"
-        )
-
-
-def _toml_value(v) -> str:
-    if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)  # a TOML basic string
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    return repr(v)
+    """FileFormatError naming ``path`` unless the curve can determine the ``free`` keys
+    (:func:`jaxpush.sim.calibrate.curve_problem`)."""
+    problem = K.curve_problem(curve, free)
+    if problem:
+        raise io.FileFormatError(f"{path}: {problem}")
 
 
 def toml_snippet(fit: K.RollingFit, header: list[str]) -> str:
@@ -131,7 +112,7 @@ def toml_snippet(fit: K.RollingFit, header: list[str]) -> str:
                 note = "  # fitted"
             elif k in fit.fixed:
                 note = "  # held fixed"
-            lines.append(f"{k} = {_toml_value(v)}{note}")
+            lines.append(f"{k} = {jconfig.toml_value(v)}{note}")
     return "\n".join(lines) + "\n"
 
 
@@ -165,7 +146,7 @@ def figure(curve: K.SpeedCurve, fit: K.RollingFit):
     return fig
 
 
-def metrics(fit: K.RollingFit, data: str, overrides: list[str]) -> dict:
+def metrics(fit: K.RollingFit, data: str, overrides: list[str], commit: str) -> dict:
     """The FILE.json record of a fit."""
     return {
         "radius_um": fit.config.radius_um,
@@ -187,7 +168,7 @@ def metrics(fit: K.RollingFit, data: str, overrides: list[str]) -> dict:
         "data": data,
         "overrides": list(overrides),
         "fit_seconds": fit.seconds,
-        "commit": io.git_commit(),
+        "commit": commit,
     }
 
 
@@ -208,6 +189,7 @@ def run(data: str | Path, radius_um: float, overrides: list[str], out: str | Pat
     except K.CalibrationFailed as e:
         raise FitDivergedError(str(e)) from e
     fig = figure(curve, fit)
+    commit = io.git_commit()
     header = [
         f"jaxpush calibrate-rolling {data} --radius-um {radius_um:g}"
         + "".join(f" --set {o}" for o in overrides),
@@ -215,12 +197,12 @@ def run(data: str | Path, radius_um: float, overrides: list[str], out: str | Pat
         f"({fit.freq_hz[0]:g}–{fit.freq_hz[-1]:g} Hz): rms relative error "
         f"{100 * fit.rms_rel_error:.2g} %, step-out {fit.step_out_hz:.4g} Hz, "
         f"κ(1 Hz) = {fit.slip_ratio_1hz:.3g}" + ("" if fit.converged else " (NOT CONVERGED)"),
-        f"commit {io.git_commit()}",
+        f"commit {commit}",
     ]
     json_path, toml_path, png_path = outputs(out)
     plots.save(fig, png_path)
     io.write_text(toml_path, toml_snippet(fit, header))
-    io.write_json(json_path, metrics(fit, str(data), overrides))
+    io.write_json(json_path, metrics(fit, str(data), overrides, commit))
     return fit
 
 

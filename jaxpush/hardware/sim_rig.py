@@ -36,20 +36,18 @@ from jaxpush.hardware.inject import FaultInjector, FaultyCamera, Injection
 from jaxpush.hardware.loop import LoopSummary, RealTimeLoop
 from jaxpush.hardware.safety import LoopConfig
 from jaxpush.hardware.tick import Tick
+from jaxpush.sim.rollout import prepare
 from jaxpush.vision import Calibration, RenderConfig
 
 __all__ = ["RigConfig", "RigPlant", "RigTruth", "SimRig", "prepare_plant"]
 
 
-# One jit each for every plant of a kind (plants are static modules): a second rig in the same
-# process does not compile them again.
-@eqx.filter_jit
-def prepare_plant(plant, params):
-    """``plant.prepare(params)``, compiled once per plant kind (tables for the quasi-static
-    plant; idempotent on prepared parameters)."""
-    return plant.prepare(params)
+# ``plant.prepare(params)`` compiled once per plant (static) and dtype, shared with the
+# simulator's other callers: a second rig in the same process does not compile it again.
+prepare_plant = prepare
 
 
+# One jit for every plant of a kind (plants are static modules).
 @eqx.filter_jit
 def _advance(plant, prepared, state, u, dt, key):
     return plant.advance(prepared, state, u, dt, key)

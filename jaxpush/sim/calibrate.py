@@ -54,6 +54,7 @@ __all__ = [
     "SEARCH_DECADES",
     "RollingFit",
     "SpeedCurve",
+    "curve_problem",
     "distinct_frequencies",
     "fit_rolling",
     "lone_speeds",
@@ -150,6 +151,30 @@ def distinct_frequencies(curve: SpeedCurve):
     freqs, inverse, counts = np.unique(f, return_inverse=True, return_counts=True)
     medians = np.array([np.median(u[inverse == i]) for i in range(len(freqs))])
     return freqs, medians, counts
+
+
+def curve_problem(curve: SpeedCurve, free_keys: Sequence[str]) -> str | None:
+    """Why ``curve`` cannot determine the ``free_keys`` (None if it can): too few distinct
+    frequencies, a frequency that is not finite and > 0, or a median speed that is not
+    finite and > 0 (the fit compares relative speeds)."""
+    freqs, medians, _ = distinct_frequencies(curve)
+    if len(freqs) < len(free_keys):
+        listed = ", ".join(f"{f:g}" for f in freqs)
+        return (
+            f"{len(freqs)} distinct frequencies ({listed} Hz), fewer than the "
+            f"{len(free_keys)} free parameters ({', '.join(free_keys)}); measure more "
+            "frequencies or hold parameters fixed with --set plant.KEY=V"
+        )
+    if not (np.all(np.isfinite(freqs)) and np.all(freqs > 0)):
+        return "frequencies must be finite and > 0 Hz"
+    bad = ~(np.isfinite(medians) & (medians > 0))
+    if np.any(bad):
+        return (
+            f"the median speed at {freqs[bad][0]:g} Hz is {medians[bad][0]:g} µm/s; the fit "
+            "compares relative speeds (a robot that does not move there says nothing about "
+            "its rolling)"
+        )
+    return None
 
 
 # ---------------------------------------------------------------------------- the model
@@ -298,16 +323,10 @@ def fit_rolling(points: SpeedCurve, base_cfg: PlantConfig, free_keys: Sequence[s
             f"plant.hydro: calibrate-rolling fits the lubricated plant's contact (friction, "
             f"gap), got {base_cfg.hydro!r}"
         )
+    problem = curve_problem(points, free_keys)
+    if problem:
+        raise ValueError(problem)
     freqs, medians, counts = distinct_frequencies(points)
-    if len(freqs) < len(free_keys):
-        raise ValueError(
-            f"{len(freqs)} distinct frequencies cannot determine {len(free_keys)} free "
-            f"parameters ({', '.join(free_keys)})"
-        )
-    if not (np.all(np.isfinite(freqs)) and np.all(freqs > 0)):
-        raise ValueError("frequencies must be finite and > 0 Hz")
-    if not (np.all(np.isfinite(medians)) and np.all(medians > 0)):
-        raise ValueError("median speeds must be finite and > 0 µm/s (relative errors)")
     free = np.array([k in free_keys for k in CALIBRATED])
     cols = np.flatnonzero(free)
 

@@ -13,6 +13,7 @@ from jaxpush import geometry
 from jaxpush._types import Array, Float, Scalar, ScalarLike, Vec2
 from jaxpush.sim import hydro, smallmat
 from jaxpush.sim.mobility import (
+    S_FAR,
     direct_local_gains,
     local_resistance,
     mixed_solve,
@@ -70,9 +71,6 @@ class QuasiStaticTables(eqx.Module):
     d_u: Scalar
 
 
-_S_FAR = 1.0e4  # stands in for s = ∞ at ρ = 0 (pair terms there ≲ 1e-8 of self terms)
-
-
 def _quasi_static_row(p: PlantParams, s: Scalar) -> Float[Array, "32"]:
     """lubricated table row at s: mixed problem with the robot's rotation prescribed."""
     r_even, r_odd = local_resistance(p, 2.0 * jnp.asarray(p.radius, s.dtype) * s)
@@ -91,7 +89,7 @@ def prepare_tables(params: PlantParams, n: int = 257, dtype=None) -> QuasiStatic
         raise ValueError(f"n: expected an int ≥ 3, got {n!r}")
     dtype = dtype or jnp.result_type(float)
     rho = jnp.linspace(0.0, 1.0, n, dtype=dtype)
-    s = jnp.where(rho > 0, 1.0 / jnp.where(rho > 0, rho, 1.0), _S_FAR)
+    s = jnp.where(rho > 0, 1.0 / jnp.where(rho > 0, rho, 1.0), S_FAR)
     if not params.lubricated:
 
         def row(si):

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from jaxpush import geometry
-from jaxpush._types import Array, Float, Mat2, Scalar, ScalarLike, Vec2
+from jaxpush._types import Array, Float, Scalar, ScalarLike, Vec2
 from jaxpush.sim import friction, hydro, smallmat
 from jaxpush.sim.params import (
     PlantParams,
@@ -26,13 +26,13 @@ from jaxpush.sim.params import (
 
 __all__ = [
     "A_ROT",
+    "S_FAR",
     "A_XY",
     "U_XY",
     "contact_rows",
     "direct_local_gains",
     "effective_mobility",
     "friction_laws",
-    "inv2",
     "local_mobility",
     "local_resistance",
     "lone_robot_speed",
@@ -46,6 +46,10 @@ __all__ = [
     "step_out_frequency",
 ]
 
+
+# A pair at s = d/(2a) = S_FAR stands in for s = ∞ (pair terms there ≲ 1e-8 of the self
+# terms): the far end of the quasi-static and the full plant's tables.
+S_FAR = 1.0e4
 
 # ----------------------------------------------------------------------------------------
 # rpb_effective: RPB at the effective heights (the earlier model, unchanged).
@@ -68,11 +72,6 @@ def positions(p: PlantParams, x_a: Vec2, x_u: Vec2) -> Float[Array, "2 3"]:
     )
 
 
-def inv2(m: Mat2) -> Mat2:
-    det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
-    return jnp.array([[m[1, 1], -m[0, 1]], [-m[1, 0], m[0, 0]]]) / det
-
-
 def effective_mobility(p: PlantParams, x_a: Vec2, x_u: Vec2) -> Float[Array, "10 10"]:
     """In-plane mobility with both heights held (Schur complement over U_z rows)."""
     m = hydro.rpb_mobility(positions(p, x_a, x_u), p.radius, p.eta)
@@ -81,7 +80,7 @@ def effective_mobility(p: PlantParams, x_a: Vec2, x_u: Vec2) -> Float[Array, "10
     m_ff = m[free][:, free]
     m_fk = m[free][:, vert]
     m_kk = m[vert][:, vert]
-    m_eff = m_ff - m_fk @ inv2(m_kk) @ m_fk.T
+    m_eff = m_ff - m_fk @ smallmat.inv2(m_kk) @ m_fk.T
     return 0.5 * (m_eff + m_eff.T)
 
 

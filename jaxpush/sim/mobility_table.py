@@ -26,13 +26,12 @@ import jax.numpy as jnp
 
 from jaxpush._types import Array, Float, Scalar
 from jaxpush.sim import hydro
-from jaxpush.sim.mobility import local_mobility
+from jaxpush.sim.mobility import S_FAR, local_mobility
 from jaxpush.sim.params import PlantParams
 
 __all__ = ["TABLE_SIZE", "MobilityTable", "prepare_mobility_table", "table_mobility"]
 
 TABLE_SIZE = 769
-_S_FAR = 1.0e4  # the far end of the table, s = d/(2a)
 _EVEN, _ODD = 16, 36  # flattened block sizes
 
 
@@ -43,7 +42,7 @@ class MobilityTable(eqx.Module):
       params: the PlantParams the table was built from.
       values: (n, 52) the even (4×4) and odd (6×6) blocks, row-major, at the nodes.
       slopes: (n, 52) their derivatives in x.
-      x_min, x_max: the node range.  d_min: µm, the centre distance at x_min.
+      x_min, x_max: the node range.  d_min, d_max: µm, the centre distances there.
     """
 
     params: PlantParams
@@ -52,6 +51,7 @@ class MobilityTable(eqx.Module):
     x_min: Scalar
     x_max: Scalar
     d_min: Scalar
+    d_max: Scalar
 
 
 def _flat(p: PlantParams, d: Scalar) -> Float[Array, "52"]:
@@ -79,14 +79,15 @@ def prepare_mobility_table(params: PlantParams, n: int = TABLE_SIZE, dtype=None)
     # Just above the floor, where the slopes are one-sided-free (the floor is a kink).
     d_min = jnp.sqrt((a * (2.0 + 1.001 * hydro.LUBRICATION_FLOOR)) ** 2 - dz2)
     x_min = jnp.log((d_min - two_a) / d_min)
-    x_max = jnp.log1p(-1.0 / jnp.asarray(_S_FAR, dtype))
+    d_max = two_a * S_FAR
+    x_max = jnp.log1p(-1.0 / jnp.asarray(S_FAR, dtype))
     x = jnp.linspace(x_min, x_max, n, dtype=dtype)
 
     def at(xk):
         return _flat(params, two_a / -jnp.expm1(xk))
 
     values, slopes = jax.vmap(lambda xk: jax.jvp(at, (xk,), (jnp.ones_like(xk),)))(x)
-    return MobilityTable(params, values, slopes, x_min, x_max, d_min)
+    return MobilityTable(params, values, slopes, x_min, x_max, d_min, d_max)
 
 
 def table_mobility(tb: MobilityTable, d: Scalar):
@@ -95,7 +96,7 @@ def table_mobility(tb: MobilityTable, d: Scalar):
     n = tb.values.shape[0]
     two_a = _two_a(tb.params, dtype)
     d = jnp.asarray(d, dtype)
-    inside = (d > tb.d_min) & (d * (1.0 - jnp.exp(tb.x_max)) < two_a)
+    inside = (d > tb.d_min) & (d < tb.d_max)
     dc = jnp.maximum(d, tb.d_min)
     x = jnp.clip(jnp.log((dc - two_a) / dc), tb.x_min, tb.x_max)
     h = (tb.x_max - tb.x_min) / (n - 1)

@@ -105,7 +105,6 @@ from jaxpush.sim.mobility import (
     contact_rows,
     effective_mobility,
     friction_laws,
-    inv2,
     local_mobility,
     lone_robot_speed,
     lone_robot_velocity,
@@ -364,7 +363,7 @@ def _quasi_static_velocities(p: PlantParams, v: Array, un: Scalar, ut: Scalar, f
         [c_o[1][0] + a * c_o[2][0], c_o[1][1] + a * (c_o[1][2] + c_o[2][1]) + a * a * c_o[2][2]],
     ]
     k_inv = scatter_slip(smallmat.inv2(_mat(k_e)), smallmat.inv2(_mat(k_o)))
-    g = friction.solve_slip(0.5 * (k_inv + k_inv.T), v_lin, friction_laws(p)).excess
+    g = friction.solve_slip(k_inv, v_lin, friction_laws(p)).excess
     # The excess friction acts through Bᵀ: q += C Bᵀ g.
     q_e = [q + d for q, d in zip(q_e, mv(c_e, [g[0], g[2], -a * g[2]]), strict=True)]
     q_o = [q + d for q, d in zip(q_o, mv(c_o, [g[1], g[3], a * g[3], None]), strict=True)]
@@ -447,7 +446,7 @@ def _full_step_rpb(p: PlantParams, state: PlantState, u: Vec2, dt, xi):
     # Adhesion: an internal force pair makes the in-plane displacements equal.
     blk = lambda i, j: m_eff[i][:, j]  # noqa: E731
     amat = blk(u_xy, u_xy) + blk(a_xy, a_xy) - blk(u_xy, a_xy) - blk(a_xy, u_xy)
-    f_int = -inv2(amat) @ (disp[u_xy] - disp[a_xy])
+    f_int = -smallmat.inv2(amat) @ (disp[u_xy] - disp[a_xy])
     corr = (m_eff[:, u_xy] - m_eff[:, a_xy]) @ f_int
     disp = jnp.where(state.contact, disp + corr, disp)
 
