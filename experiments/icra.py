@@ -34,7 +34,7 @@ PAPER = {"C": {"mean_error_um": 0.4}, "A": {"max_error_um": 7.3}}
 class IcraSection:
     """[icra] section: the letters and how they are tracked."""
 
-    # tracked one after another; each is its own compiled episode length
+    # tracked together in one compiled program (padded to the longest letter)
     letters: tuple[str, ...] = C.spec(("I", "C", "R", "A"), min_items=1, max_items=64)
     height_um: float = C.spec(60.0, gt=0, le=MAX_EXTENT_UM, reason="1 cm")  # letter height
     speed_um_s: float = C.spec(0.4, gt=0, le=MAX_SPEED_UM_S, reason="1 mm/s")  # nominal speed
@@ -69,15 +69,27 @@ class Config(pipeline.LearnAndTrack):
         super().__post_init__()
         ic = self.icra
         dt = 1.0 / self.camera.frame_rate_hz
-        for L in ic.letters:
-            length = trajectories.path_length_um(trajectories.letter_path(L, ic.height_um))
-            pipeline.check_tracking_memory(
-                self,
-                ("experiment.seeds", "icra.height_um / icra.speed_um_s", "camera.frame_rate_hz"),
-                trajectories.trajectory_size(length, ic.speed_um_s, dt, ic.hold_s),
-                self.experiment.seeds,
-                ic.record_every,
+        sizes = [
+            trajectories.trajectory_size(
+                trajectories.path_length_um(trajectories.letter_path(L, ic.height_um)),
+                ic.speed_um_s,
+                dt,
+                ic.hold_s,
             )
+            for L in ic.letters
+        ]
+        pipeline.check_tracking_memory(  # the letters run together, padded to the longest
+            self,
+            (
+                "experiment.seeds",
+                "icra.letters",
+                "icra.height_um / icra.speed_um_s",
+                "camera.frame_rate_hz",
+            ),
+            max(sizes, key=lambda z: z.periods),
+            self.experiment.seeds * len(ic.letters),
+            ic.record_every,
+        )
 
 
 def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
@@ -95,27 +107,34 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
             frozen, [truth] * len(seeds), learned.x_r_avg_um, dtype, latency
         )
     la = trajectories.lookahead_steps(ic.lookahead_um, ic.speed_um_s, rig.dt)
+    trajs = [
+        trajectories.letter(L, ic.speed_um_s, rig.dt, ic.height_um, hold_s=ic.hold_s)
+        for L in ic.letters
+    ]
     letters, panels = {}, {}
-    with progress_bar(len(ic.letters), "track letters", disable=not progress) as bar:
-        for L in ic.letters:
-            tr = trajectories.letter(L, ic.speed_um_s, rig.dt, ic.height_um, hold_s=ic.hold_s)
-            res = pipeline.track(rig, ctrl, tr, la, learned.x_r_avg_um, seeds, ic.record_every)
-            entry = pipeline.summarize(res.metrics)
-            if ic.oracle:
-                orc = pipeline.track(rig, oracle_ctrl, tr, la, learned.x_r_avg_um, seeds, 0)
-                entry["oracle"] = pipeline.summarize(orc.metrics)
-                entry["learned_over_oracle"] = float(
-                    entry["mean_time_error_um"] / entry["oracle"]["mean_time_error_um"]
-                )
-            letters[L] = entry
-            e0 = res.metrics.mean_time_error_um[0]
-            panels[f'"{L}"  time error {e0:.2f} µm (seed {seeds[0]})'] = (
-                res.path,
-                res.x_u[0],
-                res.x_a[0],
-            )
-            bar.set_postfix_str(f"{L}: {entry['mean_time_error_um']:.2f} µm")
+    # all letters in one program (learned), one more for the oracle
+    with progress_bar(2 if ic.oracle else 1, "track letters", disable=not progress) as bar:
+        results = pipeline.track_many(
+            rig, ctrl, trajs, la, learned.x_r_avg_um, seeds, ic.record_every
+        )
+        bar.update()
+        if ic.oracle:
+            oracles = pipeline.track_many(rig, oracle_ctrl, trajs, la, learned.x_r_avg_um, seeds, 0)
             bar.update()
+    for i, (L, res) in enumerate(zip(ic.letters, results, strict=True)):
+        entry = pipeline.summarize(res.metrics)
+        if ic.oracle:
+            entry["oracle"] = pipeline.summarize(oracles[i].metrics)
+            entry["learned_over_oracle"] = float(
+                entry["mean_time_error_um"] / entry["oracle"]["mean_time_error_um"]
+            )
+        letters[L] = entry
+        e0 = res.metrics.mean_time_error_um[0]
+        panels[f'"{L}"  time error {e0:.2f} µm (seed {seeds[0]})'] = (
+            res.path,
+            res.x_u[0],
+            res.x_a[0],
+        )
 
     e_u, e_u_sd = mean_std([e.e_u for e in learned.etests])
     e_r, e_r_sd = mean_std([e.e_r for e in learned.etests])

@@ -136,12 +136,10 @@ def tune_baseline(cfg: Config, kind: str, learned, rig, progress: bool) -> dict:
             ctrl = pipeline.controllers(
                 cfgs, learned.models, learned.x_r_avg_um, dtype, cfg.camera.latency_frames
             )
-            errs = [
-                pipeline.track(
-                    rig, ctrl, tr, la, learned.x_r_avg_um, learned.seeds, 0
-                ).metrics.mean_time_error_um.mean()
-                for _, tr in train
-            ]
+            results = pipeline.track_many(
+                rig, ctrl, [tr for _, tr in train], la, learned.x_r_avg_um, learned.seeds, 0
+            )
+            errs = [res.metrics.mean_time_error_um.mean() for res in results]
             grid.append(
                 {
                     "p_gain": gain,

@@ -57,6 +57,7 @@ __all__ = [
     "initial_positions",
     "make_track",
     "metrics_from_positions",
+    "pad_track",
     "prepare",
     "run",
     "run_batch",
@@ -86,8 +87,28 @@ def make_track(traj: trajectories.Trajectory, lookahead_steps: int, dtype=jnp.fl
     geo = trajectories.path_geometry(traj, PATH_SPACING_UM)
     return Track(
         refs=trajectories.references(traj, lookahead_steps, dtype=dtype),
-        path=jnp.asarray(geo.points, dtype),
-        arc=jnp.asarray(geo.arc, dtype),
+        path=jnp.asarray(np.asarray(geo.points, dtype)),
+        arc=jnp.asarray(np.asarray(geo.arc, dtype)),
+    )
+
+
+def pad_track(track: Track, periods: int, vertices: int) -> Track:
+    """``track`` with its references and path repeated at their last entry to ``periods``
+    and ``vertices``: the metrics of an episode run with its own ``n_periods`` are those of
+    the unpadded track (the final reference point, path length and nearest vertices do not
+    change)."""
+    T, M = track.refs.x_ref.shape[0], track.path.shape[0]
+    if periods < T or vertices < M:
+        raise ValueError(f"pad_track: cannot pad (T={T}, M={M}) to ({periods}, {vertices})")
+
+    def edge(x, n):  # on the host: no program per track length
+        x = np.asarray(x)
+        return jnp.asarray(np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)]))
+
+    return Track(
+        refs=jax.tree_util.tree_map(lambda x: edge(x, periods), track.refs),
+        path=edge(track.path, vertices),
+        arc=edge(track.arc, vertices),
     )
 
 
@@ -111,6 +132,8 @@ class TrackingEpisode(NamedTuple):
       x_a0, x_u0: initial robot and object centres, µm.
       key: raw PRNG key data (uint32, ``jax.random.key_data``); the same seed should get the
         same key in every condition it is compared across (a paired comparison).
+      n_periods: None, or the episode's own number of periods when ``track`` is padded to
+        a longer common length (``jaxpush.sim.rollout.Episode``; :func:`pad_track`).
     """
 
     controller: AbstractController
@@ -120,6 +143,7 @@ class TrackingEpisode(NamedTuple):
     x_a0: Vec2
     x_u0: Vec2
     key: Array
+    n_periods: Int[Array, ""] | None = None
 
 
 class TrackingMetrics(NamedTuple):
@@ -300,7 +324,16 @@ def run(plant: AbstractPlant, episode: TrackingEpisode, every: int = 0) -> Outco
     monitor = TrackingMonitor(tr.path, tr.arc, tr.refs.x_ref[-1])
     res = ro.rollout(
         plant,
-        ro.Episode(ctrl, ctrl.init(), episode.params, episode.camera, tr.refs, state0, key),
+        ro.Episode(
+            ctrl,
+            ctrl.init(),
+            episode.params,
+            episode.camera,
+            tr.refs,
+            state0,
+            key,
+            episode.n_periods,
+        ),
         monitor=monitor,
         every=every,
     )

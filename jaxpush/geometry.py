@@ -29,10 +29,11 @@ _TINY = 1e-12
 
 
 def safe_norm(x: Float[Array, "... d"], axis: int = -1) -> Float[Array, "..."]:
-    """Euclidean norm whose gradient at 0 is 0 instead of NaN."""
+    """Euclidean norm whose gradient at 0 is 0 instead of NaN; NaN stays NaN (a diverged
+    state must not score a distance of 0)."""
     sq = jnp.sum(x * x, axis=axis)
-    pos = sq > 0
-    return jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0)
+    zero = sq == 0
+    return jnp.where(zero, 0.0, jnp.sqrt(jnp.where(zero, 1.0, sq)))
 
 
 def unit(x: Vec2, fallback: Vec2 | None = None) -> Vec2:

@@ -366,37 +366,82 @@ def track(
     starting ``standoffs_um[i]`` behind the object, with seed i's noise. ``record_every``
     = 0 keeps no trajectories (metrics only); k ≥ 1 keeps every k-th period (the
     trajectory is cut to a multiple of k periods)."""
+    return track_many(rig, ctrls, [traj], lookahead_steps, standoffs_um, seeds, record_every)[0]
+
+
+def track_many(
+    rig: Setup,
+    ctrls: control.AbstractController,
+    trajs: Sequence[trajectories.Trajectory],
+    lookahead_steps: int,
+    standoffs_um,
+    seeds: Sequence[int],
+    record_every: int = 1,
+) -> list[TrackResult]:
+    """:func:`track` of each of ``trajs`` by the same controllers and seeds, in one compiled
+    program: the tracks are padded to the longest and every episode stops at its own length
+    (``jaxpush.episode.pad_track``), so the results are those of one :func:`track` per
+    trajectory at one compile instead of one per length."""
     dt = rig.dt
-    if abs(traj.dt - dt) > 1e-6 * dt:
-        raise ConfigError(f"trajectory dt {traj.dt} differs from the camera period {dt}")
-    if record_every > 1:
-        T = len(traj.t) - (len(traj.t) % record_every)
-        traj = trajectories.Trajectory(*(x[:T] if isinstance(x, np.ndarray) else x for x in traj))
+    k = max(record_every, 1)
+    cut = []
+    for traj in trajs:
+        if abs(traj.dt - dt) > 1e-6 * dt:
+            raise ConfigError(f"trajectory dt {traj.dt} differs from the camera period {dt}")
+        if record_every > 1:
+            T = len(traj.t) - (len(traj.t) % record_every)
+            traj = trajectories.Trajectory(
+                *(x[:T] if isinstance(x, np.ndarray) else x for x in traj)
+            )
+        cut.append(traj)
     dtype = jnp.asarray(rig.camera.frame_rate).dtype
-    trk = ep.make_track(traj, lookahead_steps, dtype)
-    starts = [ep.initial_positions(traj, float(d)) for d in standoffs_um]
-    n = len(seeds)
+    tracks = [ep.make_track(traj, lookahead_steps, dtype) for traj in cut]
+    periods = [len(traj.t) for traj in cut]
+    T = max(periods)
+    T += -T % k
+    M = max(t.path.shape[0] for t in tracks)
+    n, n_traj = len(seeds), len(cut)
+    if len(standoffs_um) != n:
+        raise ValueError(f"standoffs_um: expected one per seed ({n}), got {len(standoffs_um)}")
+    contact_um = 2.0 * float(np.asarray(rig.params.radius))
+    for i, d in enumerate(standoffs_um):
+        if not float(d) > contact_um:
+            raise ConfigError(
+                f"standoffs_um[{i}] (seed {seeds[i]}): expected a start farther apart than the "
+                f"touching distance {contact_um:g} µm, got {float(d)!r}"
+            )
+    starts = [[ep.initial_positions(traj, float(d)) for d in standoffs_um] for traj in cut]
     episodes = ep.TrackingEpisode(
-        controller=ctrls,
-        params=tree.stack([ep.prepare(rig.plant, rig.params)] * n),  # tables built once
-        camera=tree.stack([rig.camera] * n),
-        track=tree.stack([trk] * n),
-        x_a0=jnp.asarray(np.stack([a for a, _ in starts]), dtype),
-        x_u0=jnp.asarray(np.stack([u for _, u in starts]), dtype),
-        key=noise_keys(seeds),
+        controller=tree.concatenate([ctrls] * n_traj),
+        params=tree.stack([ep.prepare(rig.plant, rig.params)] * (n * n_traj)),  # tables once
+        camera=tree.stack([rig.camera] * (n * n_traj)),
+        track=tree.stack([ep.pad_track(t, T, M) for t in tracks for _ in range(n)]),
+        x_a0=jnp.asarray(np.stack([a for s in starts for a, _ in s]), dtype),
+        x_u0=jnp.asarray(np.stack([u for s in starts for _, u in s]), dtype),
+        key=jnp.tile(noise_keys(seeds), (n_traj, 1)),
+        n_periods=None if n_traj == 1 else jnp.repeat(jnp.asarray(periods, jnp.int32), n),
     )
     out = ep.run_batch(rig.plant, episodes, record_every)
     metrics = jax.tree_util.tree_map(np.asarray, out.metrics)
     rec = out.traj
-    k = max(record_every, 1)
-    return TrackResult(
-        metrics=metrics,
-        x_u=None if rec is None else np.asarray(rec.x_u),
-        x_a=None if rec is None else np.asarray(rec.x_a),
-        s=None if rec is None else np.asarray(rec.s),
-        ref=np.asarray(traj.x[k - 1 :: k]),
-        path=np.asarray(trk.path),
-    )
+    results = []
+    for i, (traj, trk, T_i) in enumerate(zip(cut, tracks, periods, strict=True)):
+        lanes = slice(i * n, (i + 1) * n)
+
+        def mine(x, T_i=T_i, lanes=lanes):
+            return None if x is None else np.asarray(x[lanes, : T_i // k])
+
+        results.append(
+            TrackResult(
+                metrics=jax.tree_util.tree_map(lambda x, lanes=lanes: x[lanes], metrics),
+                x_u=mine(None if rec is None else rec.x_u),
+                x_a=mine(None if rec is None else rec.x_a),
+                s=mine(None if rec is None else rec.s),
+                ref=np.asarray(traj.x[k - 1 :: k]),
+                path=np.asarray(trk.path),
+            )
+        )
+    return results
 
 
 def summarize(per_seed) -> dict[str, float | list]:

@@ -1,4 +1,5 @@
-"""Pytree helpers: stack same-structure pytrees along a new leading axis, and back.
+"""Pytree helpers: stack same-structure pytrees along a new leading axis, join stacked ones,
+and back.
 
 Static fields (equinox ``field(static=True)``, Python scalars of a module) must be equal
 across the stacked trees; array leaves are stacked with ``jnp.stack``.
@@ -8,7 +9,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-__all__ = ["stack", "unstack"]
+__all__ = ["concatenate", "stack", "unstack"]
 
 
 def stack(trees):
@@ -20,6 +21,17 @@ def stack(trees):
     static = eqx.filter(trees[0], eqx.is_array, inverse=True)
     stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *arrays)
     return eqx.combine(stacked, static)
+
+
+def concatenate(trees):
+    """Join stacked pytrees (of :func:`stack`) along their leading axis."""
+    trees = list(trees)
+    if not trees:
+        raise ValueError("concatenate: expected at least one tree")
+    arrays = [eqx.filter(t, eqx.is_array) for t in trees]
+    static = eqx.filter(trees[0], eqx.is_array, inverse=True)
+    joined = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *arrays)
+    return eqx.combine(joined, static)
 
 
 def unstack(tree, n: int | None = None):

@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import jax.random as jr
 
 from jaxpush import geometry
-from jaxpush._types import Array, Bool, Float, Key, Observation, Reference, Scalar, Vec2
+from jaxpush._types import Array, Bool, Float, Int, Key, Observation, Reference, Scalar, Vec2
 from jaxpush.sim import camera as cam
 from jaxpush.sim.plant import AbstractPlant, PlantInfo, PlantState
 
@@ -56,6 +56,10 @@ class Episode(NamedTuple):
       refs: Reference with a leading time axis T.
       state0: initial PlantState (``plant.init``).
       key: PRNG key (camera noise, dropout, Brownian motion).
+      n_periods: None (all T periods are the episode), or the episode's own length n ≤ T:
+        after period n − 1 every state (plant, policy, camera, monitor) holds, so episodes
+        of different lengths, padded to one T, share one compiled program. Period k's
+        random numbers do not depend on T (``jr.split`` is prefix-stable).
     """
 
     policy: eqx.Module
@@ -65,6 +69,7 @@ class Episode(NamedTuple):
     refs: Reference
     state0: PlantState
     key: Key
+    n_periods: Int[Array, ""] | None = None
 
 
 class Step(NamedTuple):
@@ -168,10 +173,13 @@ def rollout(plant: AbstractPlant, episode: Episode, monitor=None, every: int = 1
         return _Carry(new, pol_state, cam_state, carry.monitor), step
 
     def body(carry: _Carry, xs):
-        carry, step = period(carry, *xs)
+        new, step = period(carry, *xs)
         if monitor is not None:
-            carry = carry._replace(monitor=monitor.update(carry.monitor, step))
-        return carry, (step if every else None)
+            new = new._replace(monitor=monitor.update(carry.monitor, step))
+        if episode.n_periods is not None:
+            live = xs[0] < episode.n_periods
+            new = jax.tree_util.tree_map(lambda a, b: jnp.where(live, a, b), new, carry)
+        return new, (step if every else None)
 
     keys = jr.split(episode.key, T)
     ks = jnp.arange(T, dtype=jnp.int32)

@@ -46,3 +46,11 @@ def test_wrap_angle():
     w = G.wrap_angle(a)
     assert np.all(w <= np.pi + 1e-6) and np.all(w > -np.pi)
     assert np.allclose(np.cos(w), np.cos(a), atol=1e-5)
+
+
+def test_safe_norm_keeps_nan_and_agrees_with_the_norm_elsewhere():
+    x = jnp.array([[3.0, 4.0], [jnp.nan, 0.0], [jnp.inf, 1.0], [0.0, 0.0]], jnp.float32)
+    n = np.asarray(G.safe_norm(x))
+    assert n[0] == 5.0 and np.isnan(n[1]) and n[2] == np.inf and n[3] == 0.0
+    y = np.random.default_rng(0).normal(size=(100, 2)).astype(np.float32)
+    np.testing.assert_allclose(G.safe_norm(jnp.asarray(y)), np.linalg.norm(y, axis=1), rtol=1e-6)

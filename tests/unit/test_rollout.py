@@ -248,3 +248,21 @@ def test_gradient_of_deterministic_rollout_matches_finite_differences(x64, kind)
     assert abs(float(grads[0])) > 1e-4  # the gap matters
     if kind == "full":
         assert abs(float(grads[1])) > 1e-6  # the moment matters (lag transient, near step-out)
+
+
+def test_an_episode_padded_past_its_length_holds_after_it(qs):
+    # n_periods = 10 of 24 periods: the state, the policy state and the monitor are those
+    # of the 10-period episode (period k's random numbers do not depend on T)
+    tb, plant, camera, refs, policy, st0 = qs
+    short = jax.tree_util.tree_map(lambda x: x[:10], refs)
+    run = eqx.filter_jit(
+        lambda ep: rollout(plant, ep, monitor=ErrorMonitor(), every=0)  # noqa: B023
+    )
+    key = jr.key(7)
+    a = run(Episode(policy, jnp.int32(0), tb, camera, short, st0, key))
+    b = run(Episode(policy, jnp.int32(0), tb, camera, refs, st0, key, jnp.int32(10)))
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert int(b.policy_state) == 10
+    c = run(Episode(policy, jnp.int32(0), tb, camera, refs, st0, key))
+    assert float(jnp.abs(c.state.x_u - b.state.x_u).max()) > 1e-3  # the rest would move it
