@@ -23,7 +23,10 @@ ones too.
 Compilation cache. Every command keeps JAX's persistent compilation cache in
 ``$JAXPUSH_COMPILATION_CACHE`` (default ``$XDG_CACHE_HOME/jaxpush/xla``, i.e.
 ``~/.cache/jaxpush/xla``), so a second run of the same config skips most compilation; set
-it to ``off`` to disable. A ``JAX_COMPILATION_CACHE_DIR`` of the user's own wins.
+it to ``off`` to disable. A ``JAX_COMPILATION_CACHE_DIR`` of the user's own wins. Every
+program is cached, however quick its compile (JAX's default keeps only those over 1 s): a
+run compiles some five hundred small eager programs of ≈ 50 ms each, which a warm cache
+serves faster (``jaxpush bench`` measures the main job cold and warm).
 """
 
 import argparse
@@ -311,6 +314,7 @@ def _use_compilation_cache() -> None:
     import jax
 
     jax.config.update("jax_compilation_cache_dir", path)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -33,6 +33,7 @@ from collections.abc import Sequence
 from typing import NamedTuple
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -48,6 +49,7 @@ __all__ = [
     "nested_subsets",
     "relative_distance_avg",
     "split",
+    "take_rows",
     "validate",
 ]
 
@@ -119,6 +121,14 @@ class DropReport(NamedTuple):
         )
 
 
+def take_rows(x: Array, idx: np.ndarray) -> Array:
+    """``x[idx]`` along axis 0; on the host for concrete arrays (a device gather would be
+    compiled anew for every index count), traced arrays gather in their program."""
+    if isinstance(x, jax.core.Tracer):
+        return x[idx]
+    return jnp.asarray(np.asarray(x)[idx])
+
+
 def _float(x) -> Array:
     return jnp.asarray(x, dtype=jnp.zeros(()).dtype)
 
@@ -159,7 +169,7 @@ class Dataset(eqx.Module):
         idx = idx.astype(np.int64).reshape(-1)
         if idx.size and (idx.min() < -len(self) or idx.max() >= len(self)):
             raise DataError(f"subset: index out of range for {len(self)} rows")
-        return Dataset(**{k: v[idx] for k, v in self.fields().items()})
+        return Dataset(**{k: take_rows(v, idx) for k, v in self.fields().items()})
 
     @staticmethod
     def from_arrays(**fields) -> "Dataset":

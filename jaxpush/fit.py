@@ -41,7 +41,7 @@ import optax
 from jaxpush import config as C
 from jaxpush import tree
 from jaxpush._types import Array, Bool, Float, Int, Scalar
-from jaxpush.data import DataError, Dataset, validate
+from jaxpush.data import DataError, Dataset, take_rows, validate
 from jaxpush.model import AbstractModel
 from jaxpush.progress import LossProgress
 
@@ -160,17 +160,15 @@ class _Rows(NamedTuple):
 
 
 def _rows(ds: Dataset, n: int | None = None) -> _Rows:
-    """The rows of ``ds``, padded to ``n`` with zero-weight copies of row 0."""
+    """The rows of ``ds``, padded to ``n`` with zero-weight copies of row 0 (on the host)."""
     k = len(ds)
     n = k if n is None else n
-    w = jnp.ones((k,), ds.x_r.dtype)
+    dtype = ds.x_r.dtype
+    w = jnp.asarray(np.concatenate([np.ones(k), np.zeros(n - k)]).astype(dtype))
     if n == k:
         return _Rows(ds.x_r, ds.v_u, ds.v_r, ds.u, w)
-    idx = jnp.concatenate([jnp.arange(k), jnp.zeros((n - k,), int)])
-    return _Rows(
-        *(a[idx] for a in (ds.x_r, ds.v_u, ds.v_r, ds.u)),
-        jnp.concatenate([w, jnp.zeros((n - k,), w.dtype)]),
-    )
+    idx = np.concatenate([np.arange(k), np.zeros(n - k, int)])
+    return _Rows(*(take_rows(a, idx) for a in (ds.x_r, ds.v_u, ds.v_r, ds.u)), w)
 
 
 def loss_normalizers(train: Dataset) -> Float[Array, "2"]:
@@ -254,7 +252,7 @@ def failed(hist: History, fail_fraction: float = 0.9) -> bool:
 
 def _padded(ds: Dataset, n: int) -> Dataset:
     idx = np.concatenate([np.arange(len(ds)), np.zeros(n - len(ds), int)])
-    return Dataset(x_r=ds.x_r[idx], v_u=ds.v_u[idx], v_r=ds.v_r[idx], u=ds.u[idx])
+    return Dataset(**{k: take_rows(getattr(ds, k), idx) for k in ("x_r", "v_u", "v_r", "u")})
 
 
 @eqx.filter_jit

@@ -378,9 +378,9 @@ def references(traj: Trajectory, lookahead_steps: int = 1, dtype=jnp.float32) ->
     n = len(traj.t)
     idx = np.minimum(np.arange(n) + lookahead_steps, n - 1)
     return Reference(
-        x_des=jnp.asarray(traj.x[idx], dtype),
-        v_des=jnp.asarray(traj.v[idx], dtype),
-        x_ref=jnp.asarray(traj.x, dtype),
+        x_des=jnp.asarray(np.asarray(traj.x[idx], dtype)),  # cast on the host
+        v_des=jnp.asarray(np.asarray(traj.v[idx], dtype)),
+        x_ref=jnp.asarray(np.asarray(traj.x, dtype)),
     )
 
 

@@ -281,3 +281,14 @@ def test_relative_distance_avg_planted():
         D.relative_distance_avg(ds, (100.0, 200.0))
     with pytest.raises(DataError, match="speed_band"):
         D.relative_distance_avg(ds, (7.0, 5.0))
+
+
+def test_take_rows_on_the_host_equals_the_traced_gather():
+    import jax
+
+    x = jnp.arange(12.0).reshape(6, 2)
+    idx = np.array([4, 0, 0, 5])
+    host = D.take_rows(x, idx)
+    traced = jax.jit(lambda a: D.take_rows(a, idx))(x)
+    np.testing.assert_array_equal(host, traced)
+    np.testing.assert_array_equal(host, np.asarray(x)[idx])
