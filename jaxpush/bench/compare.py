@@ -11,7 +11,7 @@ import math
 
 __all__ = ["COUNTS", "HEADLINE", "SECTIONS", "compare_runs", "figures", "statistics"]
 
-SECTIONS = ("tick", "throughput", "fit", "memory", "scaling")
+SECTIONS = ("tick", "throughput", "fit", "memory", "scaling", "main_job")
 COUNTS = ("n", "repeats")
 HEADLINE = ("median", "p99", "value")
 

@@ -145,13 +145,31 @@ def _scaling(sc: dict) -> str:
     )
 
 
+def _main_job(j: dict) -> str:
+    if j["skipped"]:
+        return f"**The main job**\n\nSkipped (no `{j['config']}`).\n"
+    rows = [
+        [label, fmt(j[k]["wall"]["value"]), fmt(j[k]["in_process"]["value"])]
+        for label, k in (
+            ("cold (empty compilation cache)", "cold"),
+            ("warm (the cache it left)", "warm"),
+        )
+    ]
+    return (
+        f"**The main job: `jaxpush run {j['config']}`**\n\n"
+        + markdown_table(["run", "command s", "in-process s (`wall_time_s`)"], rows)
+        + f"\nEach run a fresh interpreter; the cold run left {j['cache_entries']} cache "
+        "entries.\n"
+    )
+
+
 def _targets(targets: dict) -> str:
     rows = [
         [
             name,
             t["what"],
             f"{t['sense']} {fmt(t['goal'])} {_unit(t['unit'])}",
-            fmt(t["measured"]),
+            "–" if t["measured"] is None else fmt(t["measured"]),
             "yes" if t["applies"] else "no",
             "yes" if t["met"] else "no",
         ]
@@ -191,6 +209,7 @@ _SECTIONS = {
     "fit": _fit,
     "memory": _memory,
     "scaling": _scaling,
+    "main_job": _main_job,
 }
 
 

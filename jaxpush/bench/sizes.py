@@ -36,6 +36,8 @@ class BenchSizes:
     scaling_devices: tuple[int, ...] = (1, 2, 4)
     scaling_batch: int = 4096
     scaling_steps: int = 50
+    # main_job: 1 runs `jaxpush run configs/icra.toml` twice (cold, then warm cache); 0 skips
+    main_job: int = 1
 
     def __post_init__(self):
         for f in dataclasses.fields(self):
@@ -75,4 +77,5 @@ class BenchSizes:
             scaling_devices=(1, 2),
             scaling_batch=16,
             scaling_steps=10,
+            main_job=0,  # minutes of compilation, not a smoke test
         )

@@ -5,6 +5,7 @@ import time
 
 import jaxpush.bench.machine as M
 from jaxpush.bench.fit import run as run_fit
+from jaxpush.bench.main_job import run as run_main_job
 from jaxpush.bench.memory import run as run_memory
 from jaxpush.bench.scaling import run as run_scaling
 from jaxpush.bench.sizes import BenchSizes
@@ -20,16 +21,20 @@ SCHEMA = 1  # bump when the meaning of a bench.json entry changes
 
 def run(sizes: BenchSizes, quick: bool = False, progress: bool = True) -> dict:
     """Run every section at ``sizes`` and return the metrics (the ``bench.json`` content
-    but the commit). ``scaling`` is left out when ``sizes.scaling_devices`` is empty."""
+    but the commit). ``scaling`` is left out when ``sizes.scaling_devices`` is empty,
+    ``main_job`` when ``sizes.main_job`` is 0."""
     sections = {
         "tick": run_tick,
         "throughput": run_throughput,
         "fit": run_fit,
         "memory": run_memory,
         "scaling": run_scaling,
+        "main_job": run_main_job,
     }
     if not sizes.scaling_devices:
         del sections["scaling"]
+    if not sizes.main_job:
+        del sections["main_job"]
     t0 = time.perf_counter()
     out: dict = {
         "schema": SCHEMA,

@@ -45,6 +45,8 @@ TARGETS = (
         "full lubricated plant, batched, best median",
     ),
     Target("fit_grid_cold_s", 8.0, "<=", "s", "Table I grid, cold (compile included)"),
+    Target("main_job_cold_s", 30.0, "<=", "s", "`jaxpush run configs/icra.toml`, empty cache"),
+    Target("main_job_warm_s", 15.0, "<=", "s", "`jaxpush run configs/icra.toml`, warm cache"),
 )
 
 LARGE_BATCH = 4096
@@ -73,7 +75,7 @@ def _where(metrics: dict) -> dict[str, tuple[str, bool]]:
     full = metrics["throughput"]["lubricated"]["full"]
     qs_path, qs_big = _best(qs["batched"], "episode_steps_per_s", LARGE_BATCH)
     full_path, _ = _best(full["batched"], "substeps_per_s")
-    return {
+    out = {
         "tick_median_us": ("tick.exact.median", True),
         "tick_p99_us": ("tick.exact.p99", True),
         "quasi_static_batched_steps_per_s": (
@@ -87,6 +89,10 @@ def _where(metrics: dict) -> dict[str, tuple[str, bool]]:
         "full_batched_substeps_per_s": ("throughput.lubricated.full.batched." + full_path, True),
         "fit_grid_cold_s": ("fit.cold.value", bool(metrics["fit"]["setup"]["table1_grid"])),
     }
+    job = metrics.get("main_job", {"skipped": True})
+    for name, when in (("main_job_cold_s", "cold"), ("main_job_warm_s", "warm")):
+        out[name] = (None, False) if job["skipped"] else (f"main_job.{when}.wall.value", True)
+    return out
 
 
 def evaluate(metrics: dict) -> dict:
@@ -95,8 +101,8 @@ def evaluate(metrics: dict) -> dict:
     out = {}
     for t in TARGETS:
         path, applies = where[t.name]
-        v = float(lookup(metrics, path))
-        ok = v <= t.goal if t.sense == "<=" else v >= t.goal
+        v = None if path is None else float(lookup(metrics, path))
+        ok = v is not None and (v <= t.goal if t.sense == "<=" else v >= t.goal)
         out[t.name] = {
             "goal": t.goal,
             "sense": t.sense,

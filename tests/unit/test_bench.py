@@ -92,3 +92,17 @@ def test_sizes_round_trip_through_their_config_file():
     with pytest.raises(ValueError, match="batches"):
         bench.BenchSizes(batches=())
     assert bench.BenchSizes(scaling_devices=()).scaling_devices == ()  # no scaling section
+
+
+def test_main_job_targets_apply_only_when_it_ran():
+    t = bench.evaluate(_metrics())  # no main_job section (a --quick run skips it)
+    for name in ("main_job_cold_s", "main_job_warm_s"):
+        assert t[name]["measured"] is None and not t[name]["applies"] and not t[name]["met"]
+    m = _metrics()
+    run = {"wall": M.value(40.0, "s"), "in_process": M.value(35.0, "s")}
+    m["main_job"] = {"skipped": False, "cold": run, "warm": {**run, "wall": M.value(12.0, "s")}}
+    t = bench.evaluate(m)
+    assert t["main_job_cold_s"]["measured"] == 40.0 and not t["main_job_cold_s"]["met"]
+    assert t["main_job_warm_s"]["measured"] == 12.0 and t["main_job_warm_s"]["met"]
+    assert bench.BenchSizes.quick().main_job == 0 and bench.BenchSizes().main_job == 1
+    assert "main_job.warm.wall" in bench.figures(m)

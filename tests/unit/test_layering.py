@@ -90,6 +90,7 @@ LAYERS = {
     "jaxpush.bench.fit": 6.1,
     "jaxpush.bench.memory": 6.1,
     "jaxpush.bench.scaling": 6.1,
+    "jaxpush.bench.main_job": 6.1,
     "jaxpush.bench.targets": 6.1,
     "jaxpush.bench.compare": 6.1,
     "jaxpush.bench.report": 6.2,

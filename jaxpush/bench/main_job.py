@@ -1,0 +1,65 @@
+"""Section ``main_job``: the README's main job (``jaxpush run configs/icra.toml``), cold and
+warm, each in a fresh interpreter as a user runs it.
+
+Cold: a new, empty persistent compilation cache (``JAXPUSH_COMPILATION_CACHE`` pointed at a
+temporary folder); warm: the same command again with the cache the cold run left. Each
+figure is the wall time of the whole command (interpreter start, imports, collection,
+fitting, tracking, report and figure); the run's own ``wall_time_s`` (``metrics.json``) is
+recorded beside it. The config is the repository's ``configs/icra.toml``; without it (an
+installed package without the repository) the section is skipped.
+"""
+
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import jaxpush.bench.machine as M
+
+__all__ = ["CONFIG", "run"]
+
+CONFIG = Path(__file__).resolve().parents[2] / "configs" / "icra.toml"
+
+
+def _once(out: Path, cache: Path) -> dict:
+    from jaxpush import io
+
+    env = {**os.environ, "JAXPUSH_COMPILATION_CACHE": str(cache)}
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    cmd = [
+        sys.executable,
+        "-m",
+        "jaxpush.cli",
+        "run",
+        str(CONFIG),
+        "--out",
+        str(out),
+        "--no-progress",
+    ]
+    t0 = time.perf_counter()
+    done = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise RuntimeError(f"main job failed (exit {done.returncode}):\n{done.stderr[-4000:]}")
+    inner = io.read_json(out / "metrics.json")["wall_time_s"]
+    return {"wall": M.value(wall, "s"), "in_process": M.value(inner, "s")}
+
+
+def run(sizes) -> dict:
+    """The section, in child processes (``sizes.main_job`` = 0 skips it)."""
+    if not sizes.main_job or not CONFIG.exists():
+        return {"skipped": True, "config": str(CONFIG)}
+    with tempfile.TemporaryDirectory(prefix="jaxpush-main-job-") as tmp:
+        tmp = Path(tmp)
+        cold = _once(tmp / "cold", tmp / "cache")
+        warm = _once(tmp / "warm", tmp / "cache")
+        entries = len(list((tmp / "cache").rglob("*")))
+    return {
+        "skipped": False,
+        "config": "configs/icra.toml",
+        "cold": cold,
+        "warm": warm,
+        "cache_entries": entries,
+    }
