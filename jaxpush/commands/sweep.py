@@ -28,8 +28,10 @@ Metrics: the tracking-metric set of ``jaxpush.episode`` (time error mean/max, co
 final error, path error, contact rate, min s, constraint shares), folded inside the program
 (memory independent of the episode length).
 
-Output folder: a fresh one, or an earlier run of the same sweep (resumed: its stored points
-are reused; a corrupt point record is recomputed and named).
+Output folder: a fresh one, or an earlier run of the same sweep (resumed: the points it
+stored at the same commit of the code are reused, those of another commit are recomputed —
+a "+dirty" tree does not tell its edits apart —; a corrupt point record is recomputed and
+named).
 """
 
 import dataclasses
@@ -183,7 +185,9 @@ def run_sweep(
 
         return f
 
-    extra = {"seeds": seeds}
+    # the code's commit is part of a point's key: a folder of an earlier commit resumes nothing
+    commit = io.git_commit()
+    extra = {"seeds": seeds, "commit": commit}
     tasks = [S.Task(S.point_key(c, extra), p, build(c)) for c, p in zip(cfgs, points, strict=True)]
     store = S.Store(out)
     runner = runner or S.Runner()
@@ -245,7 +249,7 @@ def run_sweep(
         "sweep_time_s": run_s,
         "wall_time_s": time.perf_counter() - t_start,
     }
-    result["commit"] = io.git_commit()
+    result["commit"] = commit
     io.write_json(out / "sweep.json", result)
     io.write_text(out / "table.md", _table(result, axes))
     _figure(result, axes, out / "sweep.png")

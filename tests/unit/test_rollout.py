@@ -255,14 +255,12 @@ def test_an_episode_padded_past_its_length_holds_after_it(qs):
     # of the 10-period episode (period k's random numbers do not depend on T)
     tb, plant, camera, refs, policy, st0 = qs
     short = jax.tree_util.tree_map(lambda x: x[:10], refs)
-    run = eqx.filter_jit(
-        lambda ep: rollout(plant, ep, monitor=ErrorMonitor(), every=0)  # noqa: B023
-    )
     key = jr.key(7)
-    a = run(Episode(policy, jnp.int32(0), tb, camera, short, st0, key))
-    b = run(Episode(policy, jnp.int32(0), tb, camera, refs, st0, key, jnp.int32(10)))
+    a = _jrun(qs, key, every=0, refs=short)
+    padded = Episode(policy, jnp.int32(0), tb, camera, refs, st0, key, jnp.int32(10))
+    b = eqx.filter_jit(rollout)(plant, padded, ErrorMonitor(), 0)
     for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
     assert int(b.policy_state) == 10
-    c = run(Episode(policy, jnp.int32(0), tb, camera, refs, st0, key))
+    c = _jrun(qs, key, every=0)  # all 24 periods (the program of the vmap test)
     assert float(jnp.abs(c.state.x_u - b.state.x_u).max()) > 1e-3  # the rest would move it

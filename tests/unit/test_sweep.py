@@ -320,12 +320,15 @@ def cli_run(tmp_path_factory):
         relearn = sweep_cli.run_sweep(
             cfg, [S.parse_axis("fit.steps=50,100")], tmp / "out2", progress=False, runner=runner
         )
-    return tmp / "out", first, second, relearn, calls
+        learned_before = list(calls)
+        mp.setattr(sweep_cli.io, "git_commit", lambda: "0" * 40)  # the code moved on
+        other = sweep_cli.run_sweep(cfg, axes, tmp / "out", chunk=2, progress=False, runner=runner)
+    return tmp / "out", first, second, relearn, learned_before, other
 
 
 @pytest.mark.slow
 def test_cli_writes_records_table_and_figure(cli_run):
-    out, first, _, _, _ = cli_run
+    out, first, *_ = cli_run
     data = json.loads((out / "sweep.json").read_text())
     assert len(data["points"]) == 4 and data["seeds"] == [0, 1]
     assert [p["point"] for p in data["points"]][:2] == [
@@ -347,8 +350,10 @@ def test_cli_writes_records_table_and_figure(cli_run):
 
 @pytest.mark.slow
 def test_cli_resume_skips_learning_and_chunks(cli_run):
-    _, first, second, _, calls = cli_run
+    _, first, second, _, calls, other = cli_run
     assert second["points_resumed"] == 4 and second["chunks_run"] == first["chunks_run"]
+    # points stored by another commit of the code are recomputed, not resumed
+    assert other["points_resumed"] == 0 and other["commit"] == "0" * 40
     assert second["compiles"] == first["compiles"]  # the shared runner compiled nothing new
     assert [p["per_seed"] for p in second["points"]] == [p["per_seed"] for p in first["points"]]
     assert len(calls) - 2 == 1  # the first run learned once; the resumed run not at all
@@ -356,7 +361,7 @@ def test_cli_resume_skips_learning_and_chunks(cli_run):
 
 @pytest.mark.slow
 def test_cli_relearns_on_model_axes(cli_run, tmp_path):
-    _, _, _, relearn, calls = cli_run
+    _, _, _, relearn, calls, _ = cli_run
     assert relearn["relearned_on"] == ["fit.steps"]
     assert len(calls) == 3  # one learning for the λ × radius sweep, one per fit.steps value
     assert relearn["groups_run"] == [{"points": 2, "chunk_episodes": 4}]  # shapes kept

@@ -34,6 +34,7 @@ def setup():
     return rig, ctrl, trajs, la
 
 
+@pytest.mark.slow  # three closed-loop programs; the mechanism: tests/unit/test_rollout.py
 def test_one_program_gives_the_results_of_one_track_each(setup):
     rig, ctrl, trajs, la = setup
     assert len({len(t.t) for t in trajs}) == 2  # different lengths: padding is exercised
