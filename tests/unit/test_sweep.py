@@ -345,7 +345,8 @@ def test_cli_writes_records_table_and_figure(cli_run):
     table = (out / "table.md").read_text()
     assert table.count("\n| 3 | 20 |") == 1 and "mean_time_error_um" in table
     assert (out / "sweep.png").stat().st_size > 1000 and (out / "config.toml").is_file()
-    assert len(json.loads((out / "manifest.json").read_text())) == 4
+    # 4 points, stored once per commit (the fixture's last run is at another commit)
+    assert len(json.loads((out / "manifest.json").read_text())) == 8
 
 
 @pytest.mark.slow
