@@ -130,7 +130,7 @@ def take_rows(x: Array, idx: np.ndarray) -> Array:
 
 
 def _float(x) -> Array:
-    return jnp.asarray(x, dtype=jnp.zeros(()).dtype)
+    return jnp.asarray(np.asarray(x, dtype=jnp.zeros(()).dtype))  # cast on the host
 
 
 class Dataset(eqx.Module):

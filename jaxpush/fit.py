@@ -226,16 +226,7 @@ def e_test(model: AbstractModel, data: Dataset, speed_floor_um_s: float = 1.0) -
 
     NaN (with n_k = 0) when no row exceeds the floor.
     """
-    ru, rr, su, sr = (np.asarray(a, np.float64) for a in relative_errors(model, data))
-    mu, mr = su > speed_floor_um_s, sr > speed_floor_um_s
-    return ETest(
-        e_u=float(ru[mu].mean()) if mu.any() else float("nan"),
-        e_r=float(rr[mr].mean()) if mr.any() else float("nan"),
-        n_u=int(mu.sum()),
-        n_r=int(mr.sum()),
-        n=len(data),
-        speed_floor_um_s=float(speed_floor_um_s),
-    )
+    return e_test_many([model], [data], speed_floor_um_s)[0]
 
 
 def failed(hist: History, fail_fraction: float = 0.9) -> bool:

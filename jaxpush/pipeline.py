@@ -264,10 +264,7 @@ def fit_models(
     models, hists = fit.fit_many(
         init, [tr for tr, _ in splits], [te for _, te in splits], fit_cfg, progress=progress
     )
-    etests = [
-        fit.e_test(m, te, fit_cfg.speed_floor_um_s)
-        for m, (_, te) in zip(models, splits, strict=True)
-    ]
+    etests = fit.e_test_many(models, [te for _, te in splits], fit_cfg.speed_floor_um_s)
     return Fitted(models, hists, etests, splits)
 
 
@@ -429,7 +426,7 @@ def track_many(
         lanes = slice(i * n, (i + 1) * n)
 
         def mine(x, T_i=T_i, lanes=lanes):
-            return None if x is None else np.asarray(x[lanes, : T_i // k])
+            return None if x is None else np.asarray(x)[lanes, : T_i // k]
 
         results.append(
             TrackResult(

@@ -2,12 +2,15 @@
 and back.
 
 Static fields (equinox ``field(static=True)``, Python scalars of a module) must be equal
-across the stacked trees; array leaves are stacked with ``jnp.stack``.
+across the stacked trees. Concrete array leaves are joined and split on the host (a device
+``jnp.stack`` is a program compiled for every new shape and count); traced ones and PRNG
+keys with ``jax.numpy``.
 """
 
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 __all__ = ["concatenate", "stack", "unstack"]
 
@@ -19,7 +22,7 @@ def stack(trees):
         raise ValueError("stack: expected at least one tree")
     arrays = [eqx.filter(t, eqx.is_array) for t in trees]
     static = eqx.filter(trees[0], eqx.is_array, inverse=True)
-    stacked = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *arrays)
+    stacked = jax.tree_util.tree_map(lambda *xs: _join(np.stack, jnp.stack, xs), *arrays)
     return eqx.combine(stacked, static)
 
 
@@ -30,7 +33,7 @@ def concatenate(trees):
         raise ValueError("concatenate: expected at least one tree")
     arrays = [eqx.filter(t, eqx.is_array) for t in trees]
     static = eqx.filter(trees[0], eqx.is_array, inverse=True)
-    joined = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *arrays)
+    joined = jax.tree_util.tree_map(lambda *xs: _join(np.concatenate, jnp.concatenate, xs), *arrays)
     return eqx.combine(joined, static)
 
 
@@ -40,6 +43,19 @@ def unstack(tree, n: int | None = None):
     leaves = jax.tree_util.tree_leaves(arrays)
     if n is None:
         n = leaves[0].shape[0] if leaves else 0
+    host = jax.tree_util.tree_map(lambda x: x if _on_device(x) else np.asarray(x), arrays)
     return [
-        eqx.combine(jax.tree_util.tree_map(lambda x, i=i: x[i], arrays), static) for i in range(n)
+        eqx.combine(jax.tree_util.tree_map(lambda x, i=i: jnp.asarray(x[i]), host), static)
+        for i in range(n)
     ]
+
+
+def _on_device(x) -> bool:
+    """Whether ``x`` must stay a jax array: traced, or a PRNG key array."""
+    return isinstance(x, jax.core.Tracer) or jax.dtypes.issubdtype(x.dtype, jax.dtypes.prng_key)
+
+
+def _join(host, device, xs):
+    if any(_on_device(x) for x in xs):
+        return device(xs)
+    return jnp.asarray(host([np.asarray(x) for x in xs]))

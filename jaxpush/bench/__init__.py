@@ -12,7 +12,9 @@ Sections (one module each; each a key of ``bench.json``):
   :mod:`~jaxpush.bench.fit`         the Table I grid through ``fit_many``, cold and warm;
   :mod:`~jaxpush.bench.memory`      peak RSS of tracking batches in fresh processes, full
                                     record vs metrics only;
-  :mod:`~jaxpush.bench.scaling`     sweep throughput on forced host devices.
+  :mod:`~jaxpush.bench.scaling`     sweep throughput on forced host devices;
+  :mod:`~jaxpush.bench.main_job`    ``jaxpush run configs/icra.toml`` cold and warm, each
+                                    in a fresh interpreter.
 
 Shared pieces: :mod:`~jaxpush.bench.rig` (the fixed closed loop: planted model, AdaptiveQP,
 letter track), :mod:`~jaxpush.bench.machine` (host, load, timing statistics, workers),
