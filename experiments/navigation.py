@@ -13,9 +13,9 @@ Each path is time-parameterized at a constant object speed (``speed_um_s``, 0.4 
 in the "ICRA" run; :func:`jaxpush.trajectories.from_points`) and tracked on the FULL plant
 (Brownian RPB hydrodynamics, camera noise, dropout, latency) by the adaptive QP
 controller, one replica per seed: each seed collects its own data, fits its own model and
-estimates its own standoff x_r^avg (:func:`experiments.pipeline.learn`), exactly as the
-"ICRA" experiment. All episodes share one compiled rollout: every trajectory is padded
-with a hold at the goal to a common length.
+estimates its own standoff x_r^avg (:func:`jaxpush.pipeline.learn`), exactly as the
+"ICRA" experiment. Every (method, map, seed) episode runs in one compiled program
+(``jaxpush.pipeline.track_many``): each stops at the end of its own reference.
 
 Obstacles in the simulator have no physics: the plant knows nothing about the discs, so
 bodies pass through them. An episode therefore *succeeds* only if (i) the object ends
@@ -23,9 +23,9 @@ within ``goal_tol_um`` of the goal, (ii) the robot never adhered to the object (
 plant's contact flag), and (iii) neither the object nor the robot ever overlapped a disc:
 min over time and discs of ‖x − c‖ − r_disc − r_body ≥ 0, checked on every recorded
 period (``record_every``) of the true positions. Workspace walls are a planning device
-only and are not checked. An episode is evaluated while the reference moves plus
-``hold_s`` at the goal; the longer hold that pads it to the common length is not (a held
-reference lets the object drift, which is station keeping, not tracking).
+only and are not checked. An episode is its reference's motion plus ``hold_s`` at the
+goal (rounded up to whole records), and every figure, the tracking metrics included, is
+over that time.
 
 Reported per method: planning success over maps; maximum curvature of the planned path
 (rad/µm, and rad/px with the camera's pixel size ``camera.pixel_um``; analytic |κ| of the
@@ -50,7 +50,6 @@ from jaxpush import config as C
 from jaxpush import pipeline, plots, trajectories
 from jaxpush import plan as P
 from jaxpush.config import ConfigError
-from jaxpush.progress import progress_bar
 from jaxpush.report import fmt, fmt_pm, markdown_table
 from jaxpush.trajectories import MAX_EXTENT_UM, MAX_HOLD_S, MAX_SPEED_UM_S
 
@@ -138,11 +137,13 @@ class Config(pipeline.LearnAndTrack):
             self,
             (
                 "experiment.seeds",
+                "navigation.methods × navigation.n_maps",
                 "plan.capacity × plan.step_um / navigation.speed_um_s",
                 "camera.frame_rate_hz",
             ),
             size,
-            self.experiment.seeds,  # one path at a time, every seed at once
+            # every (method, map) path at once, every seed
+            self.experiment.seeds * len(nav.methods) * nav.n_maps,
             nav.record_every,
         )
 
@@ -217,7 +218,7 @@ def _disc_gap(x: np.ndarray, centers: np.ndarray, radii: np.ndarray, body_r: flo
 
 
 def _trajectory(points: np.ndarray, nav: NavigationSection, dt: float, n_total: int):
-    """Constant-speed trajectory of ``points`` padded with a goal hold to n_total periods."""
+    """Constant-speed trajectory of ``points`` with a goal hold to n_total periods."""
     n_move = _n_move(points, nav.speed_um_s, dt)
     return trajectories.from_points(points, nav.speed_um_s, dt, hold_s=(n_total - n_move) * dt)
 
@@ -268,37 +269,29 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     jobs = [(m, i) for m in nav.methods for i in range(nav.n_maps) if planned[m]["success"][i]]
     n_hold = int(round(nav.hold_s / dt))
     k = nav.record_every
-    n_total = max([_n_move(planned[m]["paths"][i], nav.speed_um_s, dt) for m, i in jobs] + [2])
-    n_total = -(-(n_total + n_hold) // k) * k  # one compiled rollout for every episode
+    # each path's reference: its motion plus hold_s at the goal, rounded up to whole records
+    n_eval = {j: -(-(_n_move(planned[j[0]]["paths"][j[1]], nav.speed_um_s, dt) + n_hold) // k) * k
+              for j in jobs}  # fmt: skip
+    # every path in one program (padded to the longest; each episode stops at its own end)
+    trajs = [_trajectory(planned[m]["paths"][i], nav, dt, n_eval[m, i]) for m, i in jobs]
+    tracked_all = pipeline.track_many(rig, ctrl, trajs, la, xr, seeds, k) if jobs else []
 
     r_body = cfg.plant.radius_um
     goal = np.asarray(nav.goal_um, float)
     episodes = {m: {} for m in nav.methods}  # map index → per-seed arrays
     tracked = {}
-    bar = progress_bar(len(jobs), "track paths", disable=not progress)
-    for m, i in jobs:
+    for (m, i), res in zip(jobs, tracked_all, strict=True):
         path = planned[m]["paths"][i]
-        tr = _trajectory(path, nav, dt, n_total)
-        res = pipeline.track(rig, ctrl, tr, la, xr, seeds, k)
-        r = {
-            "x_u": res.x_u,
-            "x_a": res.x_a,
-            "contact": res.metrics.contact,
-            "contact_step": res.metrics.contact_step,
-        }
-        # Evaluate the reference's motion plus hold_s at the goal; the padding beyond only
-        # lets every episode share one compiled rollout. Record j is period j·k + k − 1.
         n_move = _n_move(path, nav.speed_um_s, dt)
-        w_move = max(1, n_move // k)
-        w_eval = min(r["x_u"].shape[1], -(-(n_move + n_hold) // k))
-        x_u, x_a = r["x_u"][:, :w_eval], r["x_a"][:, :w_eval]
+        w_move = max(1, n_move // k)  # record j is period j·k + k − 1
+        x_u, x_a = res.x_u, res.x_a
         c, rad = discs[i]
         gap_u = _disc_gap(x_u, c, rad, r_body)
         gap_a = _disc_gap(x_a, c, rad, r_body)
         final = np.linalg.norm(x_u[:, -1] - goal, axis=1)
         # tracking error: distance to the planned path while the reference moves
         err = np.stack([trajectories.distance_to_path(path, x[:w_move]) for x in x_u])
-        contact = r["contact"].astype(bool) & (r["contact_step"] < w_eval * k)
+        contact = res.metrics.contact.astype(bool)  # the episode ends with its reference
         ep = {
             "max_error_um": err.max(axis=1),
             "mean_error_um": err.mean(axis=1),
@@ -317,9 +310,6 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
         episodes[m][i] = ep
         if i == i_fig:
             tracked[m] = (x_u[0], x_a[0])
-        bar.set_postfix_str(f"{m} map {i}: {ep['success'].mean():.2f}")
-        bar.update()
-    bar.close()
 
     px = cfg.camera.pixel_um
     results = {}
@@ -358,7 +348,7 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
         "seeds": n_seeds,
         "episodes_per_method": int(common.sum()) * n_seeds,
         "pixel_um": px,
-        "periods_per_episode": n_total,
+        "periods_longest_episode": max(n_eval.values(), default=0),
         "model": pipeline.summarize({"e_u_test": e_u, "e_r_test": e_r}),
         "x_r_avg_um": float(np.mean(xr)),
         "paper": PAPER,

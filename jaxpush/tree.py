@@ -17,23 +17,21 @@ __all__ = ["concatenate", "stack", "unstack"]
 
 def stack(trees):
     """Stack same-structure pytrees along a new leading axis (for vmap)."""
-    trees = list(trees)
-    if not trees:
-        raise ValueError("stack: expected at least one tree")
-    arrays = [eqx.filter(t, eqx.is_array) for t in trees]
-    static = eqx.filter(trees[0], eqx.is_array, inverse=True)
-    stacked = jax.tree_util.tree_map(lambda *xs: _join(np.stack, jnp.stack, xs), *arrays)
-    return eqx.combine(stacked, static)
+    return _join_trees(trees, np.stack, jnp.stack, "stack")
 
 
 def concatenate(trees):
     """Join stacked pytrees (of :func:`stack`) along their leading axis."""
+    return _join_trees(trees, np.concatenate, jnp.concatenate, "concatenate")
+
+
+def _join_trees(trees, host, device, name: str):
     trees = list(trees)
     if not trees:
-        raise ValueError("concatenate: expected at least one tree")
+        raise ValueError(f"{name}: expected at least one tree")
     arrays = [eqx.filter(t, eqx.is_array) for t in trees]
     static = eqx.filter(trees[0], eqx.is_array, inverse=True)
-    joined = jax.tree_util.tree_map(lambda *xs: _join(np.concatenate, jnp.concatenate, xs), *arrays)
+    joined = jax.tree_util.tree_map(lambda *xs: _join(host, device, xs), *arrays)
     return eqx.combine(joined, static)
 
 
