@@ -19,7 +19,7 @@ whose object speed lies in ``hardware.speed_band`` × the trajectory speed) and 
 ``camera.pixel_um`` with the trajectory centred in the frame.
 
 Brownian increments use the same keys as ``sim.rollout`` with the experiment seed
-(``jr.key(1000 + seed)`` split per frame, as ``experiments.pipeline.track``), so with
+(``jr.key(1000 + seed)`` split per frame, as ``jaxpush.pipeline.track``), so with
 ``hardware.compare_rollout`` the pure-simulation episode (camera model instead of rendered
 frames, latency 0, no dropout) is run on the same plant, controller, noise and frames and
 reported beside the loop's numbers.

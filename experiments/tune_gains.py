@@ -1,6 +1,6 @@
 """Gradient-tuned controller gains: Adam on log(α, λ, τ1, τ2) through T = 0 closed loops.
 
-Per seed the pipeline learns its own model and standoff x_r^avg (experiments.pipeline.learn,
+Per seed the pipeline learns its own model and standoff x_r^avg (jaxpush.pipeline.learn,
 on the config's [plant] and [camera]). The gains named in ``[tune] gains`` (default the
 adaptive QP's α, λ, τ1, τ2; one value shared by all seeds) are parameterized as θ = log g,
 so they stay positive, and tuned by optax Adam on

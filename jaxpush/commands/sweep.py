@@ -2,7 +2,7 @@
 
 A tracking config (``[experiment] name = "track"``, e.g. configs/sweep.toml) run over a
 grid of parameters, every grid point with the same seeds. Per seed one model and one
-standoff x_r^avg are learned once (experiments.pipeline.learn: collect → fit on the base
+standoff x_r^avg are learned once (jaxpush.pipeline.learn: collect → fit on the base
 [plant] and [camera]); every grid point then tracks with those models, its own
 controller gains / plant / camera / trajectory, and the seed's noise key (the same key
 at every point: a paired comparison). The episodes run through :mod:`jaxpush.sweep`: one
