@@ -24,9 +24,9 @@ Compilation cache. Every command keeps JAX's persistent compilation cache in
 ``$JAXPUSH_COMPILATION_CACHE`` (default ``$XDG_CACHE_HOME/jaxpush/xla``, i.e.
 ``~/.cache/jaxpush/xla``), so a second run of the same config skips most compilation; set
 it to ``off`` to disable. A ``JAX_COMPILATION_CACHE_DIR`` of the user's own wins. Every
-program is cached, however quick its compile (JAX's default keeps only those over 1 s): a
-run compiles some five hundred small eager programs of ≈ 50 ms each, which a warm cache
-serves faster (``jaxpush bench`` measures the main job cold and warm).
+program is cached, however quick its compile (JAX's default keeps only those over 1 s): the
+main job compiles some two hundred programs, most of them small ones of ≈ 50 ms, which a
+warm cache serves too (``jaxpush bench`` measures the main job cold and warm).
 """
 
 import argparse

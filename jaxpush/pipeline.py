@@ -378,7 +378,9 @@ def track_many(
     """:func:`track` of each of ``trajs`` by the same controllers and seeds, in one compiled
     program: the tracks are padded to the longest and every episode stops at its own length
     (``jaxpush.episode.pad_track``), so the results are those of one :func:`track` per
-    trajectory at one compile instead of one per length."""
+    trajectory at one compile instead of one per length (the same arithmetic per lane; a
+    batch of another width may round the last bit differently, which a long closed loop
+    can amplify)."""
     dt = rig.dt
     k = max(record_every, 1)
     cut = []
