@@ -144,12 +144,18 @@ def test_targets_agree_with_their_figures(run):
         v = m["targets"][t.name]
         assert isinstance(v["met"], bool) and isinstance(v["applies"], bool)
         assert v["goal"] == t.goal and v["sense"] == t.sense
+        if v["figure"] is None:  # a section the run skipped (--quick: the main job)
+            assert v["measured"] is None and not v["applies"] and not v["met"]
+            continue
         assert v["measured"] == lookup(m, v["figure"])
         ok = v["measured"] <= v["goal"] if v["sense"] == "<=" else v["measured"] >= v["goal"]
         assert v["met"] == (v["applies"] and ok), t.name
     # --quick measures no batch of 4096 and not the Table I grid: those goals do not apply
     for name in ("quasi_static_batched_steps_per_s", "batched_over_loop", "fit_grid_cold_s"):
         assert m["targets"][name]["applies"] is False and m["targets"][name]["met"] is False
+    assert "main_job" not in m["sections"]  # --quick skips it
+    for name in ("main_job_cold_s", "main_job_warm_s"):
+        assert m["targets"][name]["figure"] is None
 
 
 def test_compare_with_itself_gives_ratios_of_one(run, tmp_path, capsys):
