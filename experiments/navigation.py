@@ -269,9 +269,9 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     jobs = [(m, i) for m in nav.methods for i in range(nav.n_maps) if planned[m]["success"][i]]
     n_hold = int(round(nav.hold_s / dt))
     k = nav.record_every
+    moves = {(m, i): _n_move(planned[m]["paths"][i], nav.speed_um_s, dt) for m, i in jobs}
     # each path's reference: its motion plus hold_s at the goal, rounded up to whole records
-    n_eval = {j: -(-(_n_move(planned[j[0]]["paths"][j[1]], nav.speed_um_s, dt) + n_hold) // k) * k
-              for j in jobs}  # fmt: skip
+    n_eval = {j: -(-(n + n_hold) // k) * k for j, n in moves.items()}
     # every path in one program (padded to the longest; each episode stops at its own end)
     trajs = [_trajectory(planned[m]["paths"][i], nav, dt, n_eval[m, i]) for m, i in jobs]
     tracked_all = pipeline.track_many(rig, ctrl, trajs, la, xr, seeds, k) if jobs else []
@@ -282,8 +282,7 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
     tracked = {}
     for (m, i), res in zip(jobs, tracked_all, strict=True):
         path = planned[m]["paths"][i]
-        n_move = _n_move(path, nav.speed_um_s, dt)
-        w_move = max(1, n_move // k)  # record j is period j·k + k − 1
+        w_move = max(1, moves[m, i] // k)  # record j is period j·k + k − 1
         x_u, x_a = res.x_u, res.x_a
         c, rad = discs[i]
         gap_u = _disc_gap(x_u, c, rad, r_body)

@@ -163,12 +163,10 @@ def _rows(ds: Dataset, n: int | None = None) -> _Rows:
     """The rows of ``ds``, padded to ``n`` with zero-weight copies of row 0 (on the host)."""
     k = len(ds)
     n = k if n is None else n
-    dtype = ds.x_r.dtype
-    w = jnp.asarray(np.concatenate([np.ones(k), np.zeros(n - k)]).astype(dtype))
-    if n == k:
-        return _Rows(ds.x_r, ds.v_u, ds.v_r, ds.u, w)
-    idx = np.concatenate([np.arange(k), np.zeros(n - k, int)])
-    return _Rows(*(take_rows(a, idx) for a in (ds.x_r, ds.v_u, ds.v_r, ds.u)), w)
+    w = jnp.asarray(np.concatenate([np.ones(k), np.zeros(n - k)]).astype(ds.x_r.dtype))
+    if n > k:
+        ds = _padded(ds, n)
+    return _Rows(ds.x_r, ds.v_u, ds.v_r, ds.u, w)
 
 
 def loss_normalizers(train: Dataset) -> Float[Array, "2"]:
@@ -242,6 +240,7 @@ def failed(hist: History, fail_fraction: float = 0.9) -> bool:
 
 
 def _padded(ds: Dataset, n: int) -> Dataset:
+    """The row fields of ``ds`` padded to ``n`` rows with copies of row 0 (on the host)."""
     idx = np.concatenate([np.arange(len(ds)), np.zeros(n - len(ds), int)])
     return Dataset(**{k: take_rows(getattr(ds, k), idx) for k in ("x_r", "v_u", "v_r", "u")})
 

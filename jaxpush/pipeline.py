@@ -396,8 +396,7 @@ def track_many(
     dtype = jnp.asarray(rig.camera.frame_rate).dtype
     tracks = [ep.make_track(traj, lookahead_steps, dtype) for traj in cut]
     periods = [len(traj.t) for traj in cut]
-    T = max(periods)
-    T += -T % k
+    T = max(periods)  # a multiple of k: every trajectory was cut to one
     M = max(t.path.shape[0] for t in tracks)
     n, n_traj = len(seeds), len(cut)
     if len(standoffs_um) != n:
