@@ -16,12 +16,13 @@ the mean time errors.
 """
 
 import dataclasses
+import functools
 from pathlib import Path
 
 import numpy as np
 
 from jaxpush import config as C
-from jaxpush import oracle, pipeline, plots, trajectories
+from jaxpush import oracle, pipeline, plots, threads, trajectories
 from jaxpush.config import ConfigError
 from jaxpush.progress import progress_bar
 from jaxpush.report import TRACKING_COLUMNS, fmt_pm, markdown_table, mean_std, tracking_cells
@@ -112,15 +113,15 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
         for L in ic.letters
     ]
     letters, panels = {}, {}
-    # all letters in one program (learned), one more for the oracle
-    with progress_bar(2 if ic.oracle else 1, "track letters", disable=not progress) as bar:
-        results = pipeline.track_many(
-            rig, ctrl, trajs, la, learned.x_r_avg_um, seeds, ic.record_every
-        )
-        bar.update()
-        if ic.oracle:
-            oracles = pipeline.track_many(rig, oracle_ctrl, trajs, la, learned.x_r_avg_um, seeds, 0)
-            bar.update()
+    # all letters in one program (learned), one more for the oracle, side by side
+    calls = [
+        functools.partial(pipeline.track_many, rig, c, trajs, la, learned.x_r_avg_um, seeds, every)
+        for c, every in [(ctrl, ic.record_every)] + ([(oracle_ctrl, 0)] if ic.oracle else [])
+    ]
+    with progress_bar(len(calls), "track letters", disable=not progress) as bar:
+        results, *rest = threads.side_by_side(calls)
+        oracles = rest[0] if ic.oracle else None
+        bar.update(len(calls))
     for i, (L, res) in enumerate(zip(ic.letters, results, strict=True)):
         entry = pipeline.summarize(res.metrics)
         if ic.oracle:

@@ -4,8 +4,9 @@ Pipeline per seed (an independent replica): simulate a manual-like training set 
 full plant seen through the camera (``pipeline.collect_datasets``), split it by track
 (or time block), fit the decoupled model for every (activation, p) of the grid and
 evaluate e_k^test = mean over test rows with ‖ẋ_k‖ > floor of ‖ẋ_k − ĝ_k u‖/‖ẋ_k‖
-(fractions; paper §V-A). All fits of one (activation, p) share one compiled program
-(``fit.fit_many`` with one data set per seed, padded to a common size).
+(fractions; paper §V-A). The whole grid is one ``fit.fit_many`` call: the fits of one
+(activation, p) share one compiled program (one data set per seed, padded to a common
+size), and on CPU the fits run a thread per core.
 
 A fit *failed to train* when its final training objective L is non-finite or not below
 ``fail_fraction`` × min(L at initialization, 1); L = 1 is the zero model by construction
@@ -36,7 +37,6 @@ from jaxpush import data, io, oracle, pipeline, plots
 from jaxpush import fit as jfit
 from jaxpush import model as jmodel
 from jaxpush.config import ConfigError
-from jaxpush.progress import progress_bar
 from jaxpush.report import fmt, fmt_pm, markdown_table, stat
 
 __all__ = ["PAPER", "Config", "Table1Section", "run"]
@@ -155,15 +155,9 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
             models0.append(jmodel.build_model(mc, trains[i], jr.key(s)))
             where.append((a, p, i))
     t0 = time.perf_counter()
-    fitted, hists = [], []
-    with progress_bar(len(grid), "table1 fits", disable=not progress) as bar:
-        for g in range(len(grid)):  # one fit_many per grid cell: a progress tick per cell
-            sl = slice(g * len(seeds), (g + 1) * len(seeds))
-            m, h = jfit.fit_many(models0[sl], trains, tests, fc)
-            fitted += m
-            hists += h
-            bar.set_postfix_str(f"{grid[g][0][:5]} p={grid[g][1]}")
-            bar.update()
+    fitted, hists = jfit.fit_many(
+        models0, trains * len(grid), tests * len(grid), fc, progress=progress
+    )
     t_fit = time.perf_counter() - t0
     rig = pipeline.setup(cfg.plant, cfg.camera, cfg.experiment.dtype)
     truth = oracle.truth_model(rig.params)

@@ -20,13 +20,16 @@ past ``cfg.steps`` or after an early stop are masked, so every chunk has the sam
 and the program is traced once. :func:`fit_many` runs the same chunk program under
 ``jax.vmap`` for every group of same-shaped models (seeds, learning rates, ... any models
 with the same tree structure and shapes; the activation is structure, so each activation
-is its own group), or on CPU loops the members through the single-fit program, which is
+is its own group), or on CPU runs the members through the single-fit program on a pool of
+threads (one per core: XLA runs a small fit on one core and releases the GIL), which is
 compiled once per group either way.
 """
 
 import collections
 import dataclasses
+import functools
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
 from typing import Literal, NamedTuple
@@ -39,7 +42,7 @@ import numpy as np
 import optax
 
 from jaxpush import config as C
-from jaxpush import tree
+from jaxpush import threads, tree
 from jaxpush._types import Array, Bool, Float, Int, Scalar
 from jaxpush.data import DataError, Dataset, take_rows, validate
 from jaxpush.model import AbstractModel
@@ -451,8 +454,10 @@ def _drive(
     batched: bool,
     progress: ProgressFn | None,
     shared: bool = True,
+    compiled: threading.Event | None = None,
 ):
-    """Host loop over chunks; returns the final state and per-chunk outputs (host arrays)."""
+    """Host loop over chunks; returns the final state and per-chunk outputs (host arrays).
+    ``compiled`` is set once the first chunk has run (its program is in the jit cache)."""
     n_chunks = -(-hp.steps // hp.chunk)
     losses, tests = [], []
     for _ in range(n_chunks):
@@ -460,6 +465,8 @@ def _drive(
             state, lo, te = _chunk_many(state, frozen, problem, hp, shared)
         else:
             state, lo, te = _chunk_one(state, frozen, problem, hp)
+        if compiled is not None:
+            compiled.set()
         lo, te = np.asarray(lo), np.asarray(te)
         losses.append(lo)
         tests.append(te)
@@ -547,18 +554,22 @@ def fit_many(
     cfg: FitConfig | Sequence[FitConfig] = FitConfig(),
     progress: bool | ProgressFn | None = False,
     batch: Literal["auto", "vmap", "loop"] = "auto",
+    workers: int | None = None,
 ) -> tuple[list[AbstractModel], list[History]]:
     """Fit several models to the same data; same-shaped ones share one compiled program.
 
     Models are grouped by tree structure, array shapes and the structural part of their
     FitConfig (steps, chunk, patience, min_delta, Adam decays, train_features); ``lr``
     may differ inside a group. With ``batch="vmap"`` each group runs as one jitted
-    ``vmap`` of the chunk program of :func:`fit`; with ``batch="loop"`` the members of a
-    group run one after the other through the single-fit program, compiled once per
-    group. Either way the results equal one-at-a-time fits. ``"auto"`` picks "loop" on
-    the CPU backend, where a batched program is no faster (2 cores, no idle lanes; XLA's
-    batched dot products measured 2–3× slower than the loop at p = 64), and "vmap" on
-    accelerators.
+    ``vmap`` of the chunk program of :func:`fit`; with ``batch="loop"`` every model runs
+    through the single-fit program, compiled once per group, ``workers`` fits at a time on
+    a pool of threads (XLA runs such a small fit on one core and releases the GIL): each
+    group's first fit starts before the others (the groups' programs compile side by
+    side) and the rest of its group waits until its first chunk has compiled. Either way
+    the results equal one-at-a-time fits, bit for bit in "loop". ``"auto"`` picks "loop"
+    on the CPU backend, where a batched program is no faster (2 cores, no idle lanes;
+    XLA's batched dot products measured 2–3× slower than the loop at p = 64), and "vmap"
+    on accelerators.
 
     Per-model data (e.g. one data set per seed): pass ``train`` (and ``test``) as
     sequences with one Dataset per model. Inside a group the rows are padded to the
@@ -571,12 +582,14 @@ def fit_many(
       train, test: as for :func:`fit` (shared by all models), or one per model (``test``
         then None or a sequence of the same length).
       cfg: one FitConfig for all models or one per model.
-      progress: as for :func:`fit`.
+      progress: as for :func:`fit`; in "loop" the steps are summed over all the fits.
       batch: "auto", "vmap" or "loop".
+      workers: fits at once in "loop" (default: the cores this process may use).
 
     Returns:
       (fitted models, histories), in the order of ``models``. Each History's ``seconds``
-      is the wall time of its group ("vmap") or of its own fit ("loop").
+      is the wall time of its group ("vmap") or of its own fit ("loop", which shares the
+      cores with ``workers - 1`` others).
     """
     models = list(models)
     if not models:
@@ -588,6 +601,10 @@ def fit_many(
         batch = "loop" if jax.default_backend() == "cpu" else "vmap"
     if batch not in ("vmap", "loop"):
         raise ValueError(f"fit_many: batch expected 'auto', 'vmap' or 'loop', got {batch!r}")
+    if workers is None:
+        workers = threads.cores()
+    if not (isinstance(workers, int) and workers >= 1):
+        raise ValueError(f"fit_many: workers expected an int >= 1, got {workers!r}")
     shared = isinstance(train, Dataset)
     if shared:
         if not (test is None or isinstance(test, Dataset)):
@@ -616,8 +633,9 @@ def fit_many(
     out_models: list = [None] * len(models)
     out_hist: list = [None] * len(models)
     bar = _progress_fn(progress, "fit_many")
+    loop_jobs: list[_LoopJob] = []
     for g, idx in enumerate(groups.values()):
-        if isinstance(bar, LossProgress):
+        if isinstance(bar, LossProgress) and batch == "vmap":
             bar.desc = f"fit_many group {g + 1}/{len(groups)} ({len(idx)} models)"
         n_tr = max(len(trains[i]) for i in idx)
         n_te = max(len(tests_[i]) for i in idx) if has_test else None
@@ -628,16 +646,11 @@ def fit_many(
             return _problem(trains[i], tests_[i], n_tr, n_te)
 
         if batch == "loop":
-            for i in idx:
-                t0 = time.perf_counter()
-                state, frozen = _init_state(models[i], cfgs[i])
-                state, losses, tests = _drive(
-                    state, frozen, problem_of(i), _static(cfgs[i]), False, bar
-                )
-                jax.block_until_ready(state)
-                out_models[i], out_hist[i] = _finish(
-                    state, frozen, losses, tests, has_test, cfgs[i], time.perf_counter() - t0
-                )
+            compiled = threading.Event()
+            loop_jobs += [
+                _LoopJob(i, models[i], problem_of(i), cfgs[i], compiled, j == 0)
+                for j, i in enumerate(idx)
+            ]
             continue
         t0 = time.perf_counter()
         inits = [_init_state(models[i], cfgs[i]) for i in idx]
@@ -659,7 +672,70 @@ def fit_many(
                 cfgs[i],
                 seconds,
             )
+    if loop_jobs:
+        if isinstance(bar, LossProgress):
+            bar.desc = f"fit_many ({len(loop_jobs)} models, {len(groups)} programs)"
+        results = _run_loop_jobs(loop_jobs, has_test, bar, workers)
+        for job, (m, h) in zip(loop_jobs, results, strict=True):
+            out_models[job.index], out_hist[job.index] = m, h
     return out_models, out_hist
+
+
+class _LoopJob(NamedTuple):
+    """One fit of :func:`fit_many` in "loop": model ``index``, its problem and config, its
+    group's ``compiled`` event, and whether it is the group's first fit (``leader``)."""
+
+    index: int
+    model: AbstractModel
+    problem: _Problem
+    cfg: FitConfig
+    compiled: threading.Event
+    leader: bool
+
+
+class _SummedProgress:
+    """A progress callback per fit that reports the steps summed over all fits (threads)."""
+
+    def __init__(self, bar: ProgressFn, totals: Sequence[int]):
+        self._bar, self._total = bar, int(sum(totals))
+        self._done = [0] * len(totals)
+        self._lock = threading.Lock()
+
+    def of(self, k: int) -> ProgressFn:
+        def report(done: int, total: int, train_loss: float, test_loss: float) -> None:
+            with self._lock:
+                self._done[k] = done
+                self._bar(sum(self._done), self._total, train_loss, test_loss)
+
+        return report
+
+
+def _run_loop_jobs(jobs: Sequence[_LoopJob], has_test: bool, bar, workers: int):
+    """Each job's (model, History), in order; leaders start first, and a group's other fits
+    wait for its program, so no program is traced twice."""
+    summed = None if bar is None else _SummedProgress(bar, [j.cfg.steps for j in jobs])
+
+    def one(k: int):
+        job = jobs[k]
+        if not job.leader:
+            job.compiled.wait()
+        try:
+            t0 = time.perf_counter()
+            state, frozen = _init_state(job.model, job.cfg)
+            report = None if summed is None else summed.of(k)
+            state, losses, tests = _drive(
+                state, frozen, job.problem, _static(job.cfg), False, report, compiled=job.compiled
+            )
+            jax.block_until_ready(state)
+            seconds = time.perf_counter() - t0
+            return _finish(state, frozen, losses, tests, has_test, job.cfg, seconds)
+        finally:
+            job.compiled.set()  # a failed leader must not leave its group waiting
+
+    order = sorted(range(len(jobs)), key=lambda k: not jobs[k].leader)
+    results = threads.side_by_side([functools.partial(one, k) for k in order], workers)
+    done = dict(zip(order, results, strict=True))
+    return [done[k] for k in range(len(jobs))]
 
 
 # ---------------------------------------------------------------------------- analysis

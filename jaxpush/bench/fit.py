@@ -1,13 +1,15 @@
 """Section ``fit``: the Table I grid through :func:`jaxpush.fit.fit_many`, cold and warm.
 
 The grid of ``experiments/table1.py``: 2 activations (multi-quadric, Gaussian) × the neuron
-counts × the seeds, one ``fit_many`` call per (activation, p) with one data set per seed,
-``FitConfig()`` (1500 full-batch Adam steps; ``fit_steps`` overrides the steps). The rows
-(``fit_rows`` per seed, ten tracks, split by track as the pipeline splits) are synthetic:
-random x_r and u on the quasi-static lubricated plant's exact gains (``g_true``, the
-tables of :func:`jaxpush.bench.rig.make_rig`) plus noise; the fitting time does not depend
-on their values. Data and splits are made before the clock starts; the models are built
-inside it, as the experiment builds them.
+counts × the seeds, all in one ``fit_many`` call (one data set per seed, one program per
+(activation, p), on CPU a thread per core), ``FitConfig()`` (1500 full-batch Adam steps;
+``fit_steps`` overrides the steps). The rows (``fit_rows`` per seed, ten tracks, split by
+track as the pipeline splits) are synthetic: random x_r and u on the quasi-static
+lubricated plant's exact gains (``g_true``, the tables of
+:func:`jaxpush.bench.rig.make_rig`) plus noise; the fitting time does not depend on their
+values. Data and splits are made before the clock starts; the models are built inside it,
+as the experiment builds them. The compile events of fits on several threads overlap, so
+``compile`` can exceed the time they took.
 
 Figures (s): ``cold`` — the first run of the grid in this process, compilation included;
 ``compile`` — the part of it JAX's compile events report (tracing, lowering, XLA);
@@ -58,7 +60,7 @@ def run(sizes) -> dict:
     import jax.monitoring
     import jax.random as jr
 
-    from jaxpush import data, fit, model
+    from jaxpush import data, fit, model, threads
 
     cfg = fit.FitConfig()
     if sizes.fit_steps:
@@ -71,15 +73,16 @@ def run(sizes) -> dict:
     trains, tests = [tr for tr, _ in splits], [te for _, te in splits]
 
     def grid() -> int:
-        n = 0
+        models, cell_trains, cell_tests = [], [], []
         for act in ACTIVATIONS:
             for p in sizes.fit_neurons:
                 mcfg = model.ModelConfig(activation=act, neurons=p)
-                models = [model.build_model(mcfg, tr, jr.key(s)) for s, tr in enumerate(trains)]
-                fitted, _ = fit.fit_many(models, trains, tests, cfg)
-                jax.block_until_ready([m.W_u for m in fitted])
-                n += len(fitted)
-        return n
+                models += [model.build_model(mcfg, tr, jr.key(s)) for s, tr in enumerate(trains)]
+                cell_trains += trains
+                cell_tests += tests
+        fitted, _ = fit.fit_many(models, cell_trains, cell_tests, cfg)
+        jax.block_until_ready([m.W_u for m in fitted])
+        return len(fitted)
 
     events: dict[str, float] = {}
 
@@ -104,6 +107,7 @@ def run(sizes) -> dict:
             "steps": cfg.steps,
             "fits": fits,
             "batch": "auto (" + jax.default_backend() + ")",
+            "workers": threads.cores(),
             "table1_grid": _is_table1(sizes, cfg),
         },
         "cold": M.value(cold, "s"),

@@ -104,7 +104,9 @@ def _fit(f: dict) -> str:
         + markdown_table(["grid", "seconds"], rows)
         + f"\n{len(s['activations'])} activations × neurons {s['neurons']} × {s['seeds']} seeds = "
         f"{s['fits']} fits of {s['steps']} Adam steps on {s['rows']} rows per seed "
-        f"(`fit_many`, batch {s['batch']}); warm {fmt(f['adam_steps_per_s']['value'])} "
+        f"(one `fit_many` call, batch {s['batch']}"
+        + (f", {s['workers']} fits at a time" if "workers" in s else "")
+        + f"); warm {fmt(f['adam_steps_per_s']['value'])} "
         f"Adam steps/s.\n"
     )
 

@@ -1,6 +1,7 @@
 """Offline fitting: planted recovery, gradients, jit = no-jit, vmap = loop, no retrace, I/O."""
 
 import dataclasses
+import threading
 
 import equinox as eqx
 import jax
@@ -381,3 +382,68 @@ def test_failure_criterion():
     assert F.failed(hist([3.0, 1.2, 0.95]), 0.9)  # no better than the zero model
     assert F.failed(hist([0.5, 0.49, 0.48]), 0.9)  # stuck near its initialization
     assert F.failed(hist([1.0, np.nan]), 0.9)
+
+
+def test_fit_many_threads_equal_one_at_a_time_bit_for_bit(small):
+    # two groups (fresh shapes), fits on two threads: the same bits as one thread, one
+    # trace per group, and the progress summed over every fit
+    cfg = F.FitConfig(steps=30, chunk=10)
+    models = [
+        M.build_model(M.ModelConfig(neurons=p), small["train"], jr.key(s))
+        for p in (9, 11)
+        for s in range(3)
+    ]
+    calls = []
+    before = F._TRACES["one"]
+    two, h2 = F.fit_many(
+        models,
+        small["train"],
+        small["test"],
+        cfg,
+        batch="loop",
+        workers=2,
+        progress=lambda *a: calls.append(a),
+    )
+    assert F._TRACES["one"] == before + 2
+    one, h1 = F.fit_many(models, small["train"], small["test"], cfg, batch="loop", workers=1)
+    for a, b in zip(one + h1, two + h2, strict=True):
+        for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b), strict=True):
+            if isinstance(x, (np.ndarray, jax.Array)):
+                np.testing.assert_array_equal(x, y)
+    assert [m.features.neurons for m in two] == [9, 9, 9, 11, 11, 11]
+    done = [c[0] for c in calls]
+    assert done == sorted(done) and done[-1] == 6 * 30 and all(c[1] == 6 * 30 for c in calls)
+    with pytest.raises(ValueError, match="workers expected an int >= 1, got 0"):
+        F.fit_many(models, small["train"], None, cfg, workers=0)
+
+
+def test_a_failed_first_fit_does_not_leave_its_group_waiting(small, monkeypatch):
+    # the group's first fit fails before its program compiles; the others must not wait on it
+    init, calls = F._init_state, []
+
+    def failing_first(model, cfg):
+        calls.append(model)
+        if len(calls) == 1:
+            raise RuntimeError("first fit failed")
+        return init(model, cfg)
+
+    monkeypatch.setattr(F, "_init_state", failing_first)
+    cfg = F.FitConfig(steps=20, chunk=10)
+    models = [M.build_model(M.ModelConfig(neurons=6), small["train"], jr.key(s)) for s in range(3)]
+    errors = []
+    worker = threading.Thread(
+        target=lambda: errors.append(
+            pytest.raises(
+                RuntimeError, F.fit_many, models, small["train"], None, cfg, batch="loop", workers=2
+            )
+        )
+    )
+    worker.start()
+    worker.join(timeout=120)
+    assert not worker.is_alive(), "fit_many hung after its first fit failed"
+    assert errors and "first fit failed" in str(errors[0].value) and len(calls) == 3
+    # a fit that diverges raises as it does alone
+    cfg = F.FitConfig(steps=20, chunk=10, lr=1e6)
+    monkeypatch.setattr(F, "_init_state", init)
+    with pytest.raises(F.FitDivergedError, match="fit diverged"):
+        F.fit_many(models, small["train"], small["test"], cfg, batch="loop", workers=2)

@@ -15,6 +15,7 @@ LAYERS = {
     "jaxpush.config": 0,
     "jaxpush.tree": 0,
     "jaxpush.progress": 0,
+    "jaxpush.threads": 0,
     # NumPy-only series and jax-only small linear algebra, below hydro.
     "jaxpush.sim.wall_series": 0,
     "jaxpush.sim.smallmat": 0,
