@@ -194,6 +194,7 @@ def rollout(plant: AbstractPlant, episode: Episode, monitor=None, every: int = 1
         _, first = jax.eval_shape(period, carry0, ks[0], _index(refs, 0), keys[0])
         zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), first)
         carry0 = carry0._replace(monitor=monitor.init(zeros))
+    carry0 = _tied_to(carry0, episode.key)
     xs = (ks, refs, keys)
     if every <= 1:
         carry, traj = jax.lax.scan(body, carry0, xs)
@@ -207,6 +208,17 @@ def rollout(plant: AbstractPlant, episode: Episode, monitor=None, every: int = 1
         carry, traj = jax.lax.scan(block, carry0, blocks)
     result = None if monitor is None else monitor.finish(carry.monitor, carry.state)
     return RolloutResult(carry.state, carry.policy_state, result, traj if every else None)
+
+
+def _tied_to(tree, key):
+    """``tree``, every leaf selected through a (always false) flag computed from ``key``:
+    the same values, bit for bit, but under ``jax.vmap`` over episodes every leaf is
+    batched like the key. The scan's batching rule then needs one pass over the period
+    instead of one per wave of carries that turn batched (three here: about 1 s of tracing
+    per episode program, most of its trace time)."""
+    bits = jr.key_data(key).ravel()[0]
+    never = bits != bits
+    return jax.tree_util.tree_map(lambda x: jnp.where(never, x, x), tree)
 
 
 def _index(tree, i: int):

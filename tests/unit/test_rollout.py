@@ -264,3 +264,45 @@ def test_an_episode_padded_past_its_length_holds_after_it(qs):
     assert int(b.policy_state) == 10
     c = _jrun(qs, key, every=0)  # all 24 periods (the program of the vmap test)
     assert float(jnp.abs(c.state.x_u - b.state.x_u).max()) > 1e-3  # the rest would move it
+
+
+def test_carries_tied_to_the_key_keep_their_bits_and_batch_like_it():
+    from jaxpush.sim.rollout import _tied_to
+
+    tree = {
+        "f": jnp.array([-0.0, 0.0, jnp.nan, -jnp.inf, 1.5], jnp.float32),
+        "i": jnp.array([3, -7], jnp.int32),
+        "b": jnp.array(True),
+    }
+    keys = jr.split(jr.key(0), 3)
+    out = jax.vmap(lambda k: _tied_to(tree, k))(keys)
+    for name, x in tree.items():
+        assert out[name].shape == (3,) + x.shape and out[name].dtype == x.dtype
+        for lane in np.asarray(out[name]):
+            assert np.asarray(lane).tobytes() == np.asarray(x).tobytes()  # bits: -0.0, NaN
+    # the scan's batching rule sees every carry batched at once: one pass over the body
+    from jax._src.interpreters import batching
+
+    batch_jaxpr, passes = batching.batch_jaxpr, []
+
+    def counting(*a, **kw):
+        passes.append(1)
+        return batch_jaxpr(*a, **kw)
+
+    def episode_like(key, tie):
+        c0 = (jnp.zeros(()), jnp.zeros(()), jnp.zeros(()))
+        c0 = _tied_to(c0, key) if tie else c0
+
+        def body(c, x):  # batched-ness reaches one more carry per pass: three waves
+            return (c[1] + x, c[2] + x, jr.normal(key) + x), None
+
+        return jax.lax.scan(body, c0, jnp.arange(4.0))[0]
+
+    batching.batch_jaxpr = counting
+    try:
+        for tie, expect in ((False, 4), (True, 1)):
+            passes.clear()
+            jax.make_jaxpr(jax.vmap(lambda k, tie=tie: episode_like(k, tie)))(keys)
+            assert len(passes) == expect, (tie, len(passes))
+    finally:
+        batching.batch_jaxpr = batch_jaxpr
