@@ -674,7 +674,8 @@ def fit_many(
             )
     if loop_jobs:
         if isinstance(bar, LossProgress):
-            bar.desc = f"fit_many ({len(loop_jobs)} models, {len(groups)} programs)"
+            n, p = len(loop_jobs), len(groups)
+            bar.desc = f"fit_many ({n} model{'s' * (n > 1)}, {p} program{'s' * (p > 1)})"
         results = _run_loop_jobs(loop_jobs, has_test, bar, workers)
         for job, (m, h) in zip(loop_jobs, results, strict=True):
             out_models[job.index], out_hist[job.index] = m, h
