@@ -155,13 +155,15 @@ def run_worker(
     """Run ``python -m jaxpush.bench.worker KIND ARGS`` in a fresh interpreter; returns the
     JSON object on its last stdout line (RuntimeError with its stderr when it fails).
 
-    ``env`` is added to this process's environment for the child only. ``fresh_rss``
+    ``env`` is added to this process's environment for the child only (without
+    ``JAX_COMPILATION_CACHE_DIR``: no persistent cache serves a worker). ``fresh_rss``
     starts the worker from an intermediate ``sh`` that forks it: Linux carries the peak
     resident set (``ru_maxrss``) across ``exec`` from the address space it replaces, so a
     worker exec'd straight from this (large) process would report this process's peak; a
     grandchild forked from the small shell starts from the shell's.
     """
     child_env = dict(os.environ)
+    child_env.pop("JAX_COMPILATION_CACHE_DIR", None)  # a worker's compiles are all timed
     child_env.update(env or {})
     cmd = [sys.executable, "-m", "jaxpush.bench.worker", kind, json.dumps(dict(args))]
     if fresh_rss:

@@ -35,6 +35,8 @@ def run(sizes: BenchSizes, quick: bool = False, progress: bool = True) -> dict:
         del sections["scaling"]
     if not sizes.main_job:
         del sections["main_job"]
+    import jax
+
     t0 = time.perf_counter()
     out: dict = {
         "schema": SCHEMA,
@@ -43,18 +45,31 @@ def run(sizes: BenchSizes, quick: bool = False, progress: bool = True) -> dict:
         "load_avg": {"start": M.load_avg()},
         "machine": M.machine_info(),
         "sections": list(sections),
+        "compilation_cache": "off",
     }
-    with progress_bar(len(sections), "bench", disable=not progress, unit="section") as bar:
-        for name, fn in sections.items():
-            bar.set_postfix_str(name)
+    # Compile times are figures ("cold", "first call"): nothing here may come from the
+    # user's persistent compilation cache (the CLI turns it on). The workers start without
+    # one (machine.run_worker); main_job gives its runs a cache of their own.
+    from jax.experimental.compilation_cache import compilation_cache
 
-            def part(label, name=name):
-                bar.set_postfix_str(f"{name}: {label}")
+    cached = jax.config.jax_enable_compilation_cache
+    jax.config.update("jax_enable_compilation_cache", False)
+    compilation_cache.reset_cache()  # JAX decides once per process whether to use it
+    try:
+        with progress_bar(len(sections), "bench", disable=not progress, unit="section") as bar:
+            for name, fn in sections.items():
+                bar.set_postfix_str(name)
 
-            with M.Section() as s:
-                res = fn(sizes, part) if name == "throughput" else fn(sizes)
-            out[name] = {**s.record(), **res}
-            bar.update()
+                def part(label, name=name):
+                    bar.set_postfix_str(f"{name}: {label}")
+
+                with M.Section() as s:
+                    res = fn(sizes, part) if name == "throughput" else fn(sizes)
+                out[name] = {**s.record(), **res}
+                bar.update()
+    finally:
+        jax.config.update("jax_enable_compilation_cache", cached)
+        compilation_cache.reset_cache()
     out["load_avg"]["end"] = M.load_avg()
     out["seconds"] = time.perf_counter() - t0
     out["targets"] = evaluate(out)

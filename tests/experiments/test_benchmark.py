@@ -23,8 +23,15 @@ SECTIONS = ["tick", "throughput", "fit", "memory", "scaling"]
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "out"
-    assert cli.main(["bench", "--quick", "--out", str(out), "--no-progress"]) == 0
-    return out, json.loads((out / "bench.json").read_text())
+    cache = tmp_path_factory.mktemp("xla_cache")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("JAXPUSH_COMPILATION_CACHE", str(cache))
+        mp.delenv("JAX_COMPILATION_CACHE_DIR", raising=False)
+        assert cli.main(["bench", "--quick", "--out", str(out), "--no-progress"]) == 0
+    m = json.loads((out / "bench.json").read_text())
+    # every compile the bench times is a real one: it neither read nor wrote the cache
+    assert m["compilation_cache"] == "off" and not any(cache.rglob("*")), list(cache.rglob("*"))
+    return out, m
 
 
 def _finite_positive(x, where):
