@@ -36,7 +36,12 @@ def _machine(m: dict) -> str:
         f"{len(mc['devices'])} device(s)). Load average (1 min) {fmt(m['load_avg']['start'][0])}"
         f" at the start, {fmt(m['load_avg']['end'][0])} at the end; {fmt(m['seconds'])} s in all"
         + (" (`--quick`: smoke sizes, not the reported figures)" if m["quick"] else "")
-        + f". Commit `{m.get('commit', 'unknown')}`.\n"
+        + f". Commit `{m.get('commit', 'unknown')}`."
+        + (
+            " Persistent compilation cache off: every compile timed here is a real one.\n"
+            if m.get("compilation_cache") == "off"
+            else " The persistent compilation cache may have served compiles (older run).\n"
+        )
     )
 
 
