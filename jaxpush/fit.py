@@ -601,9 +601,7 @@ def fit_many(
         batch = "loop" if jax.default_backend() == "cpu" else "vmap"
     if batch not in ("vmap", "loop"):
         raise ValueError(f"fit_many: batch expected 'auto', 'vmap' or 'loop', got {batch!r}")
-    if workers is None:
-        workers = threads.cores()
-    if not (isinstance(workers, int) and workers >= 1):
+    if workers is not None and not (isinstance(workers, int) and workers >= 1):
         raise ValueError(f"fit_many: workers expected an int >= 1, got {workers!r}")
     shared = isinstance(train, Dataset)
     if shared:
@@ -711,7 +709,7 @@ class _SummedProgress:
         return report
 
 
-def _run_loop_jobs(jobs: Sequence[_LoopJob], has_test: bool, bar, workers: int):
+def _run_loop_jobs(jobs: Sequence[_LoopJob], has_test: bool, bar, workers: int | None):
     """Each job's (model, History), in order; leaders start first, and a group's other fits
     wait for its program, so no program is traced twice."""
     summed = None if bar is None else _SummedProgress(bar, [j.cfg.steps for j in jobs])
