@@ -14,7 +14,9 @@ from jaxpush import bench, cli
 from jaxpush import config as C
 from jaxpush.bench.targets import lookup
 
-pytestmark = pytest.mark.slow  # several worker processes, each importing jax and compiling
+# several worker processes, each importing jax and compiling; one xdist worker takes the whole
+# module (.ci/run's slow run uses --dist loadgroup), so the quick bench runs once, not per worker
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("bench")]
 
 SIZES = bench.BenchSizes.quick()
 SECTIONS = ["tick", "throughput", "fit", "memory", "scaling"]
