@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpush._types import Array, Float, Int
+from jaxpush.tree import to_device
 
 __all__ = [
     "CSV_COLUMNS",
@@ -126,11 +127,11 @@ def take_rows(x: Array, idx: np.ndarray) -> Array:
     compiled anew for every index count), traced arrays gather in their program."""
     if isinstance(x, jax.core.Tracer):
         return x[idx]
-    return jnp.asarray(np.asarray(x)[idx])
+    return to_device(np.asarray(x)[idx])
 
 
 def _float(x) -> Array:
-    return jnp.asarray(np.asarray(x, dtype=jnp.zeros(()).dtype))  # cast on the host
+    return to_device(x, jnp.result_type(float))  # cast on the host
 
 
 class Dataset(eqx.Module):
@@ -294,7 +295,7 @@ class Dataset(eqx.Module):
             t=_float(t[i]),
             x_u=_float(xu[i]),
             x_a=_float(xa[i]),
-            track=jnp.asarray(track[i].astype(np.int32)),
+            track=to_device(track[i], np.int32),
         )
         return ds, report
 

@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
-from jaxpush import geometry, trajectories
+from jaxpush import geometry, trajectories, tree
 from jaxpush._types import Array, Bool, Float, Int, Reference, Scalar, ScalarLike, Vec2
 from jaxpush.control import AbstractController, ControlInfo
 from jaxpush.sim import camera as cam
@@ -87,8 +87,8 @@ def make_track(traj: trajectories.Trajectory, lookahead_steps: int, dtype=jnp.fl
     geo = trajectories.path_geometry(traj, PATH_SPACING_UM)
     return Track(
         refs=trajectories.references(traj, lookahead_steps, dtype=dtype),
-        path=jnp.asarray(np.asarray(geo.points, dtype)),
-        arc=jnp.asarray(np.asarray(geo.arc, dtype)),
+        path=tree.to_device(geo.points, dtype),
+        arc=tree.to_device(geo.arc, dtype),
     )
 
 
@@ -103,7 +103,7 @@ def pad_track(track: Track, periods: int, vertices: int) -> Track:
 
     def edge(x, n):  # on the host: no program per track length
         x = np.asarray(x)
-        return jnp.asarray(np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)]))
+        return tree.to_device(np.concatenate([x, np.repeat(x[-1:], n - x.shape[0], axis=0)]))
 
     return Track(
         refs=jax.tree_util.tree_map(lambda x: edge(x, periods), track.refs),

@@ -166,7 +166,7 @@ def _rows(ds: Dataset, n: int | None = None) -> _Rows:
     """The rows of ``ds``, padded to ``n`` with zero-weight copies of row 0 (on the host)."""
     k = len(ds)
     n = k if n is None else n
-    w = jnp.asarray(np.concatenate([np.ones(k), np.zeros(n - k)]).astype(ds.x_r.dtype))
+    w = tree.to_device(np.concatenate([np.ones(k), np.zeros(n - k)]), ds.x_r.dtype)
     if n > k:
         ds = _padded(ds, n)
     return _Rows(ds.x_r, ds.v_u, ds.v_r, ds.u, w)

@@ -45,6 +45,7 @@ import jax.random as jr
 import numpy as np
 
 from jaxpush import config as C
+from jaxpush import tree
 from jaxpush._types import Array, Float, Key, Mat2, Scalar, ScalarLike, Vec2
 from jaxpush.config import ConfigError
 from jaxpush.data import DataError, Dataset
@@ -247,6 +248,11 @@ def _kind_of(model: AbstractModel) -> str:
     raise TypeError(f"unknown model type {type(model).__name__}")
 
 
+@eqx.filter_jit  # one program per row count, not one per operation
+def _features_at(features, points):
+    return jax.vmap(features)(points)
+
+
 def build_model(cfg: ModelConfig, data: Dataset, key: Key) -> AbstractModel:
     """A model of ``cfg.kind`` initialized for ``data`` (not yet fitted).
 
@@ -277,7 +283,7 @@ def build_model(cfg: ModelConfig, data: Dataset, key: Key) -> AbstractModel:
             sigma=jnp.full((p,), cfg.width_factor / spacing, dtype),
             activation=cfg.activation,
         )
-        phi = np.asarray(eqx.filter_vmap(features)(jnp.asarray(y, dtype)), np.float64)
+        phi = np.asarray(_features_at(features, tree.to_device(y, dtype)), np.float64)
     else:
         lo, hi = cfg.s_range if cfg.s_range is not None else (float(s.min()), float(s.max()))
         if not hi > lo:
@@ -285,7 +291,7 @@ def build_model(cfg: ModelConfig, data: Dataset, key: Key) -> AbstractModel:
                 f"build_model: the data's s range [{lo:.4g}, {hi:.4g}] is empty; set model.s_range"
             )
         features = RBF.init(p, lo, hi, cfg.activation, cfg.width_factor, dtype)
-        phi = np.asarray(eqx.filter_vmap(features)(jnp.asarray(s, dtype)), np.float64)
+        phi = np.asarray(_features_at(features, tree.to_device(s, dtype)), np.float64)
     phi_rms = max(float(np.sqrt(np.mean(phi**2))), 1e-12)
     u2 = max(float(np.mean(np.sum(np.asarray(data.u, np.float64) ** 2, 1))), 1e-12)
 

@@ -223,7 +223,7 @@ def seed_keys(seeds: Sequence[int]) -> jax.Array:
 def noise_keys(seeds: Sequence[int]) -> jax.Array:
     """Raw key data per seed for the tracking episodes' noise (the same in every condition a
     seed is compared across, distinct from its collection key)."""
-    return jnp.stack([jr.key_data(jr.key(1000 + s)) for s in seeds])
+    return tree.to_device(np.stack([np.asarray(jr.key_data(jr.key(1000 + s))) for s in seeds]))
 
 
 def collect(cfg, seeds: Sequence[int]) -> list[tuple[data.Dataset, col.CollectReport]]:
@@ -414,10 +414,10 @@ def track_many(
         params=tree.stack([ep.prepare(rig.plant, rig.params)] * (n * n_traj)),  # tables once
         camera=tree.stack([rig.camera] * (n * n_traj)),
         track=tree.stack([ep.pad_track(t, T, M) for t in tracks for _ in range(n)]),
-        x_a0=jnp.asarray(np.stack([a for s in starts for a, _ in s]), dtype),
-        x_u0=jnp.asarray(np.stack([u for s in starts for _, u in s]), dtype),
-        key=jnp.tile(noise_keys(seeds), (n_traj, 1)),
-        n_periods=None if n_traj == 1 else jnp.repeat(jnp.asarray(periods, jnp.int32), n),
+        x_a0=tree.to_device(np.stack([a for s in starts for a, _ in s]), dtype),
+        x_u0=tree.to_device(np.stack([u for s in starts for _, u in s]), dtype),
+        key=tree.to_device(np.tile(np.asarray(noise_keys(seeds)), (n_traj, 1))),
+        n_periods=None if n_traj == 1 else tree.to_device(np.repeat(periods, n), np.int32),
     )
     out = ep.run_batch(rig.plant, episodes, record_every)
     metrics = jax.tree_util.tree_map(np.asarray, out.metrics)

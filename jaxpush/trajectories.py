@@ -25,6 +25,7 @@ from jaxpush import bezier as bz
 from jaxpush import config as C
 from jaxpush._types import Reference
 from jaxpush.config import ConfigError
+from jaxpush.tree import to_device
 
 __all__ = [
     "MAX_EXTENT_UM",
@@ -378,9 +379,9 @@ def references(traj: Trajectory, lookahead_steps: int = 1, dtype=jnp.float32) ->
     n = len(traj.t)
     idx = np.minimum(np.arange(n) + lookahead_steps, n - 1)
     return Reference(
-        x_des=jnp.asarray(np.asarray(traj.x[idx], dtype)),  # cast on the host
-        v_des=jnp.asarray(np.asarray(traj.v[idx], dtype)),
-        x_ref=jnp.asarray(np.asarray(traj.x, dtype)),
+        x_des=to_device(traj.x[idx], dtype),  # cast on the host
+        v_des=to_device(traj.v[idx], dtype),
+        x_ref=to_device(traj.x, dtype),
     )
 
 

@@ -1,5 +1,5 @@
-"""Pytree helpers: stack same-structure pytrees along a new leading axis, join stacked ones,
-and back.
+"""Pytree helpers: host arrays onto the device without a compiled program (:func:`to_device`),
+stack same-structure pytrees along a new leading axis, join stacked ones, and back.
 
 Static fields (equinox ``field(static=True)``, Python scalars of a module) must be equal
 across the stacked trees. Concrete array leaves are joined and split on the host (a device
@@ -12,7 +12,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["concatenate", "stack", "unstack"]
+__all__ = ["concatenate", "stack", "to_device", "unstack"]
+
+
+def to_device(x, dtype=None) -> jax.Array:
+    """``x`` (a NumPy array, or anything ``np.asarray`` takes) as a jax array, cast to
+    ``dtype`` on the host: ``jnp.asarray(x, dtype)`` without compiling anything. jax 0.10's
+    ``jnp.asarray`` of a NumPy array binds the primitive ``stage`` (with a dtype, casts and
+    reshapes), a program compiled for every new shape and dtype: 87 of the main job's 204
+    programs. ``jax.device_put`` copies the buffer, with the same dtype canonicalization
+    (float64 → float32 without x64) and the same bits. Jax arrays and tracers pass through
+    ``jnp.asarray``."""
+    if isinstance(x, jax.Array):
+        return jnp.asarray(x, dtype)
+    return jax.device_put(np.asarray(x, dtype))
 
 
 def stack(trees):
@@ -43,7 +56,7 @@ def unstack(tree, n: int | None = None):
         n = leaves[0].shape[0] if leaves else 0
     host = jax.tree_util.tree_map(lambda x: x if _on_device(x) else np.asarray(x), arrays)
     return [
-        eqx.combine(jax.tree_util.tree_map(lambda x, i=i: jnp.asarray(x[i]), host), static)
+        eqx.combine(jax.tree_util.tree_map(lambda x, i=i: to_device(x[i]), host), static)
         for i in range(n)
     ]
 
@@ -56,4 +69,4 @@ def _on_device(x) -> bool:
 def _join(host, device, xs):
     if any(_on_device(x) for x in xs):
         return device(xs)
-    return jnp.asarray(host([np.asarray(x) for x in xs]))
+    return to_device(host([np.asarray(x) for x in xs]))

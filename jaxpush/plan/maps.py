@@ -27,6 +27,7 @@ import numpy as np
 
 from jaxpush._types import Array, ArrayLike, Bool, Float, Key, Scalar, Vec2
 from jaxpush.geometry import safe_norm
+from jaxpush.tree import to_device
 
 __all__ = [
     "ObstacleMap",
@@ -388,7 +389,7 @@ def free_path_possible(
     cell = max(float(cell_um), float(np.max(hi - lo)) / _MAX_CELLS)
     nx, ny = (int(k) for k in np.ceil((hi - lo) / cell))
     gx, gy = np.meshgrid(lo[0] + (np.arange(nx) + 0.5) * cell, lo[1] + (np.arange(ny) + 0.5) * cell)
-    pts = jnp.asarray(np.stack([gx.ravel(), gy.ravel()], axis=1), m.lo.dtype)
+    pts = to_device(np.stack([gx.ravel(), gy.ravel()], axis=1), m.lo.dtype)
     d = np.asarray(_sdf_many(m, pts))
     free = d >= inflate - cell - _RESOLUTION_UM
 

@@ -326,9 +326,10 @@ def collect_many(
     policy = exploration_policy(cfg, a, frame_rate)
     track_keys = jax.vmap(lambda k: jr.split(k, cfg.n_tracks))(keys)
     traj = _explore_many(cfg, policy, plant, prepared, camera, track_keys)
+    traj = jax.tree_util.tree_map(np.asarray, traj)
     out = []
     for i in range(track_keys.shape[0]):
-        rec = jax.tree_util.tree_map(lambda x, i=i: x[i], traj)
+        rec = jax.tree_util.tree_map(lambda x, i=i: x[i], traj)  # on the host: no program per slice
         out.append(dataset_of_tracks(cfg, rec, policy.row_frames, frame_rate, float(a)))
     return out
 
