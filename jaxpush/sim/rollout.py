@@ -31,6 +31,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
+from jax.extend import core as jax_core
 
 from jaxpush import geometry
 from jaxpush._types import Array, Bool, Float, Int, Key, Observation, Reference, Scalar, Vec2
@@ -147,6 +148,7 @@ def rollout(plant: AbstractPlant, episode: Episode, monitor=None, every: int = 1
     policy = episode.policy
 
     def period(carry: _Carry, k, ref, key_k) -> tuple[_Carry, Step]:
+        # carry.monitor is None here: the monitor folds in `body`
         k_cam, k_plant = jr.split(key_k)
         st = carry.state
         obs, frame, cam_state = cam.observe(camera, carry.camera, st.t, st.x_a, st.x_u, k_cam)
@@ -170,10 +172,10 @@ def rollout(plant: AbstractPlant, episode: Episode, monitor=None, every: int = 1
             plant_info=p_info,
             policy_info=pol_info,
         )
-        return _Carry(new, pol_state, cam_state, carry.monitor), step
+        return _Carry(new, pol_state, cam_state, None), step
 
     def body(carry: _Carry, xs):
-        new, step = period(carry, *xs)
+        new, step = period(carry._replace(monitor=None), *xs)
         if monitor is not None:
             new = new._replace(monitor=monitor.update(carry.monitor, step))
         if episode.n_periods is not None:
@@ -183,18 +185,22 @@ def rollout(plant: AbstractPlant, episode: Episode, monitor=None, every: int = 1
 
     keys = jr.split(episode.key, T)
     ks = jnp.arange(T, dtype=jnp.int32)
-    carry0 = _Carry(
-        state=state0,
-        policy_state=episode.policy_state,
-        camera=cam.camera_init(camera, state0.t, state0.x_a, state0.x_u),
-        monitor=None,
+    carry0 = _tied_to(
+        _Carry(
+            state=state0,
+            policy_state=episode.policy_state,
+            camera=cam.camera_init(camera, state0.t, state0.x_a, state0.x_u),
+            monitor=None,
+        ),
+        episode.key,
     )
     if monitor is not None:
-        # The monitor's state is shaped from a trace of the first period (nothing runs).
-        _, first = jax.eval_shape(period, carry0, ks[0], _index(refs, 0), keys[0])
-        zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), first)
-        carry0 = carry0._replace(monitor=monitor.init(zeros))
-    carry0 = _tied_to(carry0, episode.key)
+        # The monitor's state is shaped from the first period's record, so the period is
+        # traced once to a jaxpr here (nothing runs) and the scan body replays that jaxpr
+        # instead of tracing the Python code a second time.
+        period = _traced_once(period, carry0, ks[0], _index(refs, 0), keys[0])
+        zeros = jax.tree_util.tree_map(lambda s: jnp.zeros(s.shape, s.dtype), period.out[1])
+        carry0 = carry0._replace(monitor=_tied_to(monitor.init(zeros), episode.key))
     xs = (ks, refs, keys)
     if every <= 1:
         carry, traj = jax.lax.scan(body, carry0, xs)
@@ -219,6 +225,29 @@ def _tied_to(tree, key):
     bits = jr.key_data(key).ravel()[0]
     never = bits != bits
     return jax.tree_util.tree_map(lambda x: jnp.where(never, x, x), tree)
+
+
+class _TracedOnce(NamedTuple):
+    """A function traced once (:func:`_traced_once`): called, it evaluates the jaxpr."""
+
+    jaxpr: Any
+    in_tree: Any
+    out_tree: Any
+    out: Any  # the outputs' ShapeDtypeStructs
+
+    def __call__(self, *args):
+        out = jax_core.jaxpr_as_fun(self.jaxpr)(*self.in_tree.flatten_up_to(args))
+        return jax.tree_util.tree_unflatten(self.out_tree, out)
+
+
+def _traced_once(fn, *args) -> _TracedOnce:
+    """``fn`` traced once at ``args`` (their shapes and dtypes); calls with arguments of the
+    same structure and types replay the jaxpr (the same primitives, so the same program)
+    without running ``fn``'s Python again."""
+    jaxpr, out = jax.make_jaxpr(fn, return_shape=True)(*args)
+    return _TracedOnce(
+        jaxpr, jax.tree_util.tree_structure(args), jax.tree_util.tree_structure(out), out
+    )
 
 
 def _index(tree, i: int):

@@ -306,3 +306,37 @@ def test_carries_tied_to_the_key_keep_their_bits_and_batch_like_it():
             assert len(passes) == expect, (tie, len(passes))
     finally:
         batching.batch_jaxpr = batch_jaxpr
+
+
+_POLICY_TRACES = []
+
+
+class CountingPolicy(eqx.Module):
+    """TowardsTarget that counts how often its Python code runs (traces)."""
+
+    inner: TowardsTarget
+
+    def __call__(self, state, obs, ref):
+        _POLICY_TRACES.append(1)
+        return self.inner(state, obs, ref)
+
+
+@pytest.mark.parametrize("every", [0, 1, 4])
+def test_with_a_monitor_the_period_is_traced_once(qs, every):
+    # the monitor's init needs the first period's shapes; the scan body replays that trace
+    def run(qs, key, monitor):
+        tb, plant, camera, refs, policy, st0 = qs
+        ep = Episode(CountingPolicy(policy), jnp.int32(0), tb, camera, refs, st0, key)
+        return rollout(plant, ep, monitor=monitor, every=every)
+
+    _POLICY_TRACES.clear()
+    jax.make_jaxpr(lambda key: run(qs, key, ErrorMonitor()))(jr.key(3))
+    assert len(_POLICY_TRACES) == 1
+    # the replayed period computes what the period traced from Python (no monitor) does
+    replayed = eqx.filter_jit(run)(qs, jr.key(3), ErrorMonitor())
+    traced = eqx.filter_jit(run)(qs, jr.key(3), None)
+    for name in ("state", "policy_state", "traj"):
+        a, b = getattr(traced, name), getattr(replayed, name)
+        assert jax.tree_util.tree_structure(a) == jax.tree_util.tree_structure(b)
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+            assert np.asarray(x).tobytes() == np.asarray(y).tobytes(), name
