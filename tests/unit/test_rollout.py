@@ -321,9 +321,12 @@ class CountingPolicy(eqx.Module):
         return self.inner(state, obs, ref)
 
 
-@pytest.mark.parametrize("every", [0, 1, 4])
+@pytest.mark.parametrize(
+    "every", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(4, marks=pytest.mark.slow)]
+)
 def test_with_a_monitor_the_period_is_traced_once(qs, every):
-    # the monitor's init needs the first period's shapes; the scan body replays that trace
+    # The monitor's init needs the first period's shapes; the scan body replays that trace.
+    # every = 0 is the tracking programs' case; 1 and 4 (two compiles each, ~7 s) are slow.
     def run(qs, key, monitor):
         tb, plant, camera, refs, policy, st0 = qs
         ep = Episode(CountingPolicy(policy), jnp.int32(0), tb, camera, refs, st0, key)
