@@ -223,11 +223,11 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
 
     # held-out evaluation: T = 0, and with the config's temperature and camera noise
     rig = pipeline.setup(cfg.plant, cfg.camera, cfg.experiment.dtype)
-    noise_keys = np.repeat(np.asarray(pipeline.noise_keys(seeds)), len(test), axis=0)
+    noise_keys = np.repeat(pipeline.noise_keys(seeds), len(test), axis=0)
     b_noisy = b_test._replace(
         params=tree.stack([ep.prepare(plant, rig.params)] * len(noise_keys)),
         camera=tree.stack([rig.camera] * len(noise_keys)),
-        key=jnp.asarray(noise_keys),
+        key=tree.to_device(noise_keys),
     )
     th0 = jnp.asarray(np.log(hand), dtype)
     evals = {}

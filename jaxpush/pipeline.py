@@ -220,10 +220,11 @@ def seed_keys(seeds: Sequence[int]) -> jax.Array:
     return jnp.stack([jr.key(s) for s in seeds])
 
 
-def noise_keys(seeds: Sequence[int]) -> jax.Array:
-    """Raw key data per seed for the tracking episodes' noise (the same in every condition a
-    seed is compared across, distinct from its collection key)."""
-    return tree.to_device(np.stack([np.asarray(jr.key_data(jr.key(1000 + s))) for s in seeds]))
+def noise_keys(seeds: Sequence[int]) -> np.ndarray:
+    """Raw key data per seed (uint32, on the host: callers tile and repeat it) for the
+    tracking episodes' noise (the same in every condition a seed is compared across, distinct
+    from its collection key)."""
+    return np.stack([np.asarray(jr.key_data(jr.key(1000 + s))) for s in seeds])
 
 
 def collect(cfg, seeds: Sequence[int]) -> list[tuple[data.Dataset, col.CollectReport]]:
@@ -416,7 +417,7 @@ def track_many(
         track=tree.stack([ep.pad_track(t, T, M) for t in tracks for _ in range(n)]),
         x_a0=tree.to_device(np.stack([a for s in starts for a, _ in s]), dtype),
         x_u0=tree.to_device(np.stack([u for s in starts for _, u in s]), dtype),
-        key=tree.to_device(np.tile(np.asarray(noise_keys(seeds)), (n_traj, 1))),
+        key=tree.to_device(np.tile(noise_keys(seeds), (n_traj, 1))),
         n_periods=None if n_traj == 1 else tree.to_device(np.repeat(periods, n), np.int32),
     )
     out = ep.run_batch(rig.plant, episodes, record_every)

@@ -162,7 +162,7 @@ def run_sweep(
                 la = cfg_p.trajectory.lookahead_steps(rig.dt)
                 traj_cache[tkey] = (traj, ep.make_track(traj, la, dtype))
             traj, track = traj_cache[tkey]
-            keys = np.asarray(pipeline.noise_keys(seeds))
+            keys = pipeline.noise_keys(seeds)
             eps = []
             for i in range(len(seeds)):
                 xr = float(learned.x_r_avg_um[i])
