@@ -25,8 +25,11 @@ Compilation cache. Every command keeps JAX's persistent compilation cache in
 ``~/.cache/jaxpush/xla``), so a second run of the same config skips most compilation; set
 it to ``off`` to disable. A ``JAX_COMPILATION_CACHE_DIR`` of the user's own wins. Every
 program is cached, however quick its compile (JAX's default keeps only those over 1 s): the
-main job compiles some two hundred programs, most of them small ones of ≈ 50 ms, which a
-warm cache serves too (``jaxpush bench`` measures the main job cold and warm).
+main job compiles some seventy programs, many of them small ones of ≈ 50 ms, which a warm
+cache serves too (``jaxpush bench`` measures the main job cold and warm). The folder's
+``jaxpush-programs`` subfolder keeps the traced programs of the big entry points
+(``jaxpush.program_cache``: the tracking and exploration batches, the plant's tables), so a
+warm run does not trace them in Python either; ``off`` turns both off.
 """
 
 import argparse
@@ -313,8 +316,11 @@ def _use_compilation_cache() -> None:
         return
     import jax
 
+    from jaxpush import io, program_cache
+
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    program_cache.use_store(io.ProgramFolder(os.path.join(path, program_cache.STORE_SUBFOLDER)))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

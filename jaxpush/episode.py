@@ -43,6 +43,7 @@ import numpy as np
 from jaxpush import geometry, trajectories, tree
 from jaxpush._types import Array, Bool, Float, Int, Reference, Scalar, ScalarLike, Vec2
 from jaxpush.control import AbstractController, ControlInfo
+from jaxpush.program_cache import persistent_jit
 from jaxpush.sim import camera as cam
 from jaxpush.sim import rollout as ro
 from jaxpush.sim.plant import AbstractPlant, PlantState
@@ -340,7 +341,7 @@ def run(plant: AbstractPlant, episode: TrackingEpisode, every: int = 0) -> Outco
     return Outcome(metrics=res.monitor, traj=res.traj, final=res.state)
 
 
-@eqx.filter_jit
+@persistent_jit
 def run_batch(plant: AbstractPlant, episodes: TrackingEpisode, every: int = 0) -> Outcome:
     """:func:`run` vmapped over episodes stacked along a leading axis, under one jit."""
     return jax.vmap(lambda ep: run(plant, ep, every))(episodes)

@@ -29,6 +29,8 @@ equinox-serialized leaves, nothing after them) and resolved configs as TOML
 import contextlib
 import csv
 import dataclasses
+import functools
+import hashlib
 import io as _bytes_io
 import json
 import math
@@ -140,6 +142,36 @@ def atomic_write(path: str | Path, data: bytes) -> Path:
         raise
     _fsync_dir(path.parent)
     return path
+
+
+@functools.lru_cache(maxsize=4)
+def package_source_digest(root: Path | None = None) -> bytes:
+    """SHA-256 over the path and bytes of every module of the package folder ``root``
+    (default: this jaxpush)."""
+    root = Path(__file__).resolve().parent if root is None else Path(root)
+    h = hashlib.sha256()
+    for p in sorted(root.rglob("*.py")):
+        h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+    return h.digest()
+
+
+class ProgramFolder:
+    """``jaxpush.program_cache``'s store on disk: one ``<key>.program`` file per traced
+    program in ``folder`` (created on the first write, written atomically), keyed on the
+    source of this jaxpush (:func:`package_source_digest`). Delete the folder to clear it."""
+
+    def __init__(self, folder: str | Path):
+        self.folder = Path(folder)
+        self.code_digest = package_source_digest()
+
+    def get(self, key: str) -> bytes | None:
+        try:
+            return (self.folder / f"{key}.program").read_bytes()
+        except OSError:
+            return None
+
+    def put(self, key: str, blob: bytes) -> None:
+        atomic_write(self.folder / f"{key}.program", blob)
 
 
 def write_text(path: str | Path, text: str) -> Path:

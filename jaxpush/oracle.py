@@ -35,6 +35,7 @@ from jaxpush import rbf
 from jaxpush._types import Array, Float, Mat2, ScalarLike, Vec2
 from jaxpush.data import Dataset
 from jaxpush.model import AbstractModel, DecoupledModel
+from jaxpush.program_cache import persistent_jit
 from jaxpush.sim import plant as pl
 
 __all__ = [
@@ -74,9 +75,11 @@ def lstsq_model(
     return DecoupledModel(features=feats, W_u=W[:2], W_r=W[2:], r_a=float(r_a), r_u=float(r_u))
 
 
-# One jitted function for every call: planted_model and standoff_um on the same plant and
-# grid share its compilation (a new jax.jit per call recompiled the plant's gains each time).
-_local_gains = jax.jit(jax.vmap(pl.local_gains, in_axes=(None, 0)))
+@persistent_jit
+def _local_gains(params: pl.PlantParams, s: Float[Array, " n"]):
+    """One jitted function for every call: planted_model and standoff_um on the same plant
+    and grid share its compilation (a new jax.jit per call recompiled the gains each time)."""
+    return jax.vmap(pl.local_gains, in_axes=(None, 0))(params, s)
 
 
 def truth_gains(params: pl.PlantParams, s: Float[Array, " n"]) -> LocalGains:

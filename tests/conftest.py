@@ -11,6 +11,17 @@ import pytest  # noqa: E402
 jax.config.update("jax_numpy_rank_promotion", "raise")
 
 
+@pytest.fixture(autouse=True)
+def _no_program_store():
+    """Tests trace their programs unless they ask for a store: running the CLI in-process
+    (a test or a module fixture) sets jaxpush.program_cache's store for the process."""
+    from jaxpush import program_cache
+
+    program_cache.use_store(None)
+    yield
+    program_cache.use_store(None)
+
+
 @pytest.fixture
 def x64():
     """Switch double precision on for reference comparisons, and off afterwards."""

@@ -2,7 +2,9 @@
 warm, each in a fresh interpreter as a user runs it.
 
 Cold: a new, empty persistent compilation cache (``JAXPUSH_COMPILATION_CACHE`` pointed at a
-temporary folder); warm: the same command again with the cache the cold run left. Each
+temporary folder); warm: the same command again with the cache the cold run left: XLA's
+compiled programs and, in its ``jaxpush-programs`` subfolder, the traced programs of
+``jaxpush.program_cache`` (``cache_entries`` and ``stored_programs`` count them). Each
 figure is the wall time of the whole command (interpreter start, imports, collection,
 fitting, tracking, report and figure); the run's own ``wall_time_s`` (``metrics.json``) is
 recorded beside it. The config is the repository's ``configs/icra.toml``; without it (an
@@ -17,6 +19,7 @@ import time
 from pathlib import Path
 
 import jaxpush.bench.machine as M
+from jaxpush.program_cache import STORE_SUBFOLDER
 
 __all__ = ["CONFIG", "run"]
 
@@ -55,11 +58,13 @@ def run(sizes) -> dict:
         tmp = Path(tmp)
         cold = _once(tmp / "cold", tmp / "cache")
         warm = _once(tmp / "warm", tmp / "cache")
-        entries = len(list((tmp / "cache").rglob("*")))
+        compiled = sum(1 for p in (tmp / "cache").iterdir() if p.is_file())
+        traced = len(list((tmp / "cache" / STORE_SUBFOLDER).glob("*.program")))
     return {
         "skipped": False,
         "config": "configs/icra.toml",
         "cold": cold,
         "warm": warm,
-        "cache_entries": entries,
+        "cache_entries": compiled,
+        "stored_programs": traced,
     }

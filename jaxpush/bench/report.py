@@ -165,8 +165,12 @@ def _main_job(j: dict) -> str:
     return (
         f"**The main job: `jaxpush run {j['config']}`**\n\n"
         + markdown_table(["run", "command s", "in-process s (`wall_time_s`)"], rows)
-        + f"\nEach run a fresh interpreter; the cold run left {j['cache_entries']} cache "
-        "entries.\n"
+        + f"\nEach run a fresh interpreter; the cold run left {j['cache_entries']} "
+        + (
+            f"compiled and {j['stored_programs']} traced programs (`jaxpush.program_cache`).\n"
+            if "stored_programs" in j
+            else "cache entries.\n"  # a bench.json from before the program store
+        )
     )
 
 

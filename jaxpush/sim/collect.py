@@ -41,6 +41,7 @@ from jaxpush import geometry
 from jaxpush._types import Array, Float, Int, Key, Observation, Reference, Vec2
 from jaxpush.config import ConfigError
 from jaxpush.data import Dataset, DropReport
+from jaxpush.program_cache import persistent_jit
 from jaxpush.sim import camera as cam
 from jaxpush.sim.plant import AbstractPlant
 from jaxpush.sim.rollout import Episode, Step, plant_radius, prepare, rollout
@@ -305,7 +306,7 @@ def dataset_of_tracks(
     return ds, report
 
 
-@eqx.filter_jit
+@persistent_jit
 def _explore_many(cfg, policy, plant, prepared, camera, keys):
     one = lambda k: explore_track(cfg, policy, plant, prepared, camera, k)  # noqa: E731
     return jax.vmap(jax.vmap(one))(keys)

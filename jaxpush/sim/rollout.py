@@ -35,14 +35,18 @@ from jax.extend import core as jax_core
 
 from jaxpush import geometry
 from jaxpush._types import Array, Bool, Float, Int, Key, Observation, Reference, Scalar, Vec2
+from jaxpush.program_cache import persistent_jit
 from jaxpush.sim import camera as cam
 from jaxpush.sim.plant import AbstractPlant, PlantInfo, PlantState
 
 __all__ = ["Episode", "RolloutResult", "Step", "plant_radius", "prepare", "rollout"]
 
-# The plant's one-time preparation (its tables), jitted: one compile per plant (static) and
-# parameter dtype, shared by every caller that prepares outside its own program.
-prepare = eqx.filter_jit(lambda plant, params: plant.prepare(params))
+
+@persistent_jit
+def prepare(plant: AbstractPlant, params):
+    """The plant's one-time preparation (its tables), jitted: one compile per plant (static)
+    and parameter dtype, shared by every caller that prepares outside its own program."""
+    return plant.prepare(params)
 
 
 class Episode(NamedTuple):

@@ -34,8 +34,9 @@ import functools
 from typing import NamedTuple
 
 import numpy as np
-from scipy.interpolate import CubicSpline
-from scipy.linalg import solve_banded
+
+# SciPy (≈ 0.6 s to import scipy.interpolate) is imported where the series is evaluated: a
+# process whose traced programs all come from jaxpush.program_cache never needs it.
 
 __all__ = [
     "EPS_MAX",
@@ -67,6 +68,8 @@ def _csch(y: np.ndarray) -> np.ndarray:
 
 
 def _tridiagonal_coefficients(al: float, n_terms: int, rhs: np.ndarray):
+    from scipy.linalg import solve_banded
+
     """A_1 … A_N of the O'Neill / Dean–O'Neill tri-diagonal system (A_{N+1} = 0)."""
     i = np.arange(1, n_terms + 1, dtype=float)
     kn = _k(np.arange(0, n_terms + 2, dtype=float), al)
@@ -225,6 +228,8 @@ class SplineTable(NamedTuple):
 @functools.lru_cache(maxsize=4)
 def spline_table(n_nodes: int = 241) -> SplineTable:
     """Evaluate the series on the grid once and fit not-a-knot cubic splines of log f."""
+    from scipy.interpolate import CubicSpline
+
     x = np.linspace(np.log(EPS_MIN), np.log(EPS_MAX), n_nodes)
     vals = np.array([exact(1.0 + float(np.exp(xi)))[:5] for xi in x]).T  # (5, n)
     logs = np.log(vals)

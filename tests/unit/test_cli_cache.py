@@ -1,5 +1,6 @@
 """The CLI's persistent compilation cache: where it lives, how to turn it off, and that a
-command really fills it (a second run then loads its programs instead of compiling)."""
+command really fills it (a second run then loads its programs instead of compiling), the
+traced programs of jaxpush.program_cache included."""
 
 import os
 import subprocess
@@ -7,7 +8,7 @@ import sys
 
 import pytest
 
-from jaxpush import cli
+from jaxpush import cli, program_cache
 
 
 def test_cache_folder_follows_the_environment(monkeypatch, tmp_path):
@@ -37,6 +38,11 @@ def test_a_command_fills_the_cache(tmp_path):
     proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert cache.is_dir() and any(cache.iterdir()), "no program was cached"
+    # the exploration program and the plant's tables, traced once, kept for the next run
+    assert len(list((cache / program_cache.STORE_SUBFOLDER).glob("*.program"))) == 2
+    again = subprocess.run(argv + ["--force"], env=env, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert len(list((cache / program_cache.STORE_SUBFOLDER).glob("*.program"))) == 2
 
 
 def test_every_program_is_cached_however_quick(monkeypatch, tmp_path):
@@ -52,6 +58,11 @@ def test_every_program_is_cached_however_quick(monkeypatch, tmp_path):
         cli._use_compilation_cache()
         assert jax.config.jax_compilation_cache_dir == str(tmp_path / "c")
         assert jax.config.jax_persistent_cache_min_compile_time_secs == 0.0
+        assert program_cache.store().folder == tmp_path / "c" / program_cache.STORE_SUBFOLDER
+        program_cache.use_store(None)
+        monkeypatch.setenv("JAXPUSH_COMPILATION_CACHE", "off")
+        cli._use_compilation_cache()
+        assert program_cache.store() is None
     finally:
         jax.config.update("jax_compilation_cache_dir", before[0])
         jax.config.update("jax_persistent_cache_min_compile_time_secs", before[1])

@@ -16,6 +16,7 @@ LAYERS = {
     "jaxpush.tree": 0,
     "jaxpush.progress": 0,
     "jaxpush.threads": 0,
+    "jaxpush.program_cache": 0,
     # NumPy-only series and jax-only small linear algebra, below hydro.
     "jaxpush.sim.wall_series": 0,
     "jaxpush.sim.smallmat": 0,
