@@ -22,8 +22,9 @@ Formats defined here: JSON (:func:`write_json`, :func:`read_json`), text
 data sets as NPZ or CSV (:func:`save_dataset`, :func:`load_dataset`; the schema is in
 ``jaxpush.data``), measured speed-vs-frequency curves as CSV (:func:`load_speed_curve`),
 model files (:func:`save_model`, :func:`load_model`: a one-line JSON header, then the
-equinox-serialized leaves, nothing after them) and resolved configs as TOML
-(:func:`save_config`).
+equinox-serialized leaves, nothing after them), resolved configs as TOML
+(:func:`save_config`) and the folder of traced programs that ``jaxpush.program_cache`` keeps
+(:class:`ProgramFolder`: the bytes are that module's).
 """
 
 import contextlib

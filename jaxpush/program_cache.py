@@ -27,13 +27,16 @@ or a class defined in a notebook or a script, a lambda or a closure cannot be fi
 (its code is not in the key), and such a call runs through ``eqx.filter_jit`` instead. A
 stored entry that does not load (damaged, another format) is traced again and replaced.
 This module makes the bytes; the store (:class:`ProgramStore`) keeps them and knows the code
-they came from. The exported program is the StableHLO that the direct jit compiles, so the
-results are bit for bit those of ``eqx.filter_jit`` (tests/unit/test_program_cache.py; the
-main job's metrics, compared leaf by leaf).
+they came from; entries are pickles, trusted like the rest of the user's cache folder. A
+store that cannot be written costs a warning, not the run. The exported program is the
+StableHLO that the direct jit compiles, so the results are bit for bit those of
+``eqx.filter_jit`` (tests/unit/test_program_cache.py; the main job's metrics, compared leaf
+by leaf).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import pickle
 import re
@@ -259,12 +262,7 @@ def persistent_jit(fn: Callable) -> Callable:
             programs[key] = program
         return program.outputs(program.call(*leaves))
 
-    call.__wrapped__ = fn
-    call.__doc__ = fn.__doc__
-    call.__name__ = fn.__name__
-    call.__qualname__ = fn.__qualname__
-    call.__module__ = fn.__module__
-    return call
+    return functools.update_wrapper(call, fn)
 
 
 def _export(fn: Callable, tree, static, leaves) -> _Program:
@@ -292,7 +290,10 @@ def _save(where: ProgramStore, key: str, program: _Program) -> None:
     except Exception as e:  # a program that does not serialize is still used in memory
         warnings.warn(f"program_cache: not stored ({type(e).__name__}: {e})", stacklevel=3)
         return
-    where.put(key, blob)
+    try:
+        where.put(key, blob)
+    except OSError as e:  # a full or read-only cache folder costs the next run a trace
+        warnings.warn(f"program_cache: not stored ({e})", stacklevel=3)
 
 
 def _load(where: ProgramStore, key: str) -> _Program | None:

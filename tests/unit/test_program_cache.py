@@ -143,6 +143,26 @@ def test_what_cannot_be_fingerprinted_runs_through_filter_jit(store):
         program_cache.persistent_jit(lambda x: x)
 
 
+class _ReadOnly:
+    code_digest = b"any"
+
+    def get(self, key):
+        return None
+
+    def put(self, key, blob):
+        raise PermissionError(13, "Permission denied", key)
+
+
+def test_a_store_that_cannot_be_written_costs_a_warning_not_the_result():
+    program_cache.use_store(_ReadOnly())
+    try:
+        with pytest.warns(UserWarning, match="not stored.*Permission denied"):
+            got = _fresh(geometry.safe_norm)(jnp.array([[3.0, 4.0]]))
+    finally:
+        program_cache.use_store(None)
+    np.testing.assert_array_equal(got, [5.0])
+
+
 def test_a_damaged_or_foreign_file_is_traced_again_and_replaced(store):
     x = jnp.array([[3.0, 4.0]])
     _fresh(geometry.safe_norm)(x)
