@@ -7,7 +7,8 @@ main job's tracking and exploration programs that is 1.5–3 s each, most of a w
 a store set (:func:`use_store`; the CLI sets a ``jaxpush.io.ProgramFolder`` inside its
 compilation cache), :func:`persistent_jit` exports the traced program with ``jax.export``
 the first time and, in a later process, calls the deserialized program without running the
-Python function. Without a store it is ``eqx.filter_jit`` exactly.
+Python function. Without a store, and inside another transformation (jit, vmap, grad), it
+is ``eqx.filter_jit`` exactly.
 
 A program is looked up by a SHA-256 key over everything that can change what tracing
 would produce:
@@ -233,6 +234,10 @@ def persistent_jit(fn: Callable) -> Callable:
             return direct(*args, **kwargs)
         dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
         leaves, tree = jax.tree_util.tree_flatten(dynamic)
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+            # inside another jit, vmap or grad: part of that program (an exported call
+            # would not batch or differentiate), as eqx.filter_jit nests
+            return direct(*args, **kwargs)
         try:
             key = hashlib.sha256(
                 where.code_digest

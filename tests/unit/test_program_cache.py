@@ -25,7 +25,7 @@ def _fresh(fn):
 
 
 def _never_called(like):
-    """A function with ``like``'s name whose body fails: a disk hit must not run it."""
+    """A function with ``like``'s name whose body fails: a stored program must not run it."""
 
     def boom(*args, **kwargs):
         raise AssertionError("the Python function ran")
@@ -62,7 +62,7 @@ def _same_bits(a, b):
             assert x == y
 
 
-def test_without_a_store_it_is_filter_jit(tmp_path):
+def test_without_a_store_it_is_filter_jit():
     assert program_cache.store() is None
     x = jnp.array([[3.0, 4.0], [0.0, 0.0]])
     before = _counts()
@@ -72,15 +72,14 @@ def test_without_a_store_it_is_filter_jit(tmp_path):
 
 
 def test_a_stored_program_is_found_without_tracing_and_gives_the_same_bits(store):
-    params = PARAMS
-    direct = eqx.filter_jit(rollout.prepare.__wrapped__)(PLANT, params)
+    direct = eqx.filter_jit(rollout.prepare.__wrapped__)(PLANT, PARAMS)
     t0, d0, _, _ = _counts()
-    first = _fresh(rollout.prepare)(PLANT, params)
+    first = _fresh(rollout.prepare)(PLANT, PARAMS)
     assert _counts()[:2] == (t0 + 1, d0) and len(_files(store)) == 1
     again = program_cache.persistent_jit(_never_called(rollout.prepare.__wrapped__))
-    second = again(PLANT, params)
+    second = again(PLANT, PARAMS)
     assert _counts()[:2] == (t0 + 1, d0 + 1)
-    again(PLANT, params)  # the same wrapper: from memory
+    again(PLANT, PARAMS)  # the same wrapper: from memory
     assert _counts()[1] == d0 + 1
     # Tables with static fields and nested modules come back whole, bit for bit.
     assert isinstance(second, P.QuasiStaticTables)
@@ -141,6 +140,16 @@ def test_what_cannot_be_fingerprinted_runs_through_filter_jit(store):
     _same_bits(got, eqx.filter_jit(rollout.prepare.__wrapped__)(plant, PARAMS))
     with pytest.raises(TypeError, match="module-level function of jaxpush"):
         program_cache.persistent_jit(lambda x: x)
+
+
+def test_inside_a_transformation_it_is_part_of_the_outer_program(store):
+    f = _fresh(geometry.safe_norm)
+    x = jnp.array([[3.0, 4.0], [6.0, 8.0]])
+    np.testing.assert_array_equal(jax.vmap(f)(x), [5.0, 10.0])
+    g = jax.grad(lambda y: f(y).sum())(x)
+    np.testing.assert_allclose(g, x / jnp.array([[5.0], [10.0]]), rtol=1e-6)
+    np.testing.assert_array_equal(jax.jit(f)(x), [5.0, 10.0])
+    assert not _files(store)
 
 
 class _ReadOnly:
