@@ -37,6 +37,8 @@ def run(sizes: BenchSizes, quick: bool = False, progress: bool = True) -> dict:
         del sections["main_job"]
     import jax
 
+    from jaxpush import program_cache
+
     t0 = time.perf_counter()
     out: dict = {
         "schema": SCHEMA,
@@ -48,13 +50,16 @@ def run(sizes: BenchSizes, quick: bool = False, progress: bool = True) -> dict:
         "compilation_cache": "off",
     }
     # Compile times are figures ("cold", "first call"): nothing here may come from the
-    # user's persistent compilation cache (the CLI turns it on). The workers start without
-    # one (machine.run_worker); main_job gives its runs a cache of their own.
+    # user's persistent compilation cache or the traced programs the CLI keeps beside it
+    # (the CLI turns both on). The workers start without either (machine.run_worker);
+    # main_job gives its runs a cache of their own.
     from jax.experimental.compilation_cache import compilation_cache
 
     cached = jax.config.jax_enable_compilation_cache
     jax.config.update("jax_enable_compilation_cache", False)
     compilation_cache.reset_cache()  # JAX decides once per process whether to use it
+    store = program_cache.store()
+    program_cache.use_store(None)
     try:
         with progress_bar(len(sections), "bench", disable=not progress, unit="section") as bar:
             for name, fn in sections.items():
@@ -70,6 +75,7 @@ def run(sizes: BenchSizes, quick: bool = False, progress: bool = True) -> dict:
     finally:
         jax.config.update("jax_enable_compilation_cache", cached)
         compilation_cache.reset_cache()
+        program_cache.use_store(store)
     out["load_avg"]["end"] = M.load_avg()
     out["seconds"] = time.perf_counter() - t0
     out["targets"] = evaluate(out)
