@@ -28,8 +28,8 @@ program is cached, however quick its compile (JAX's default keeps only those ove
 main job compiles some seventy programs, many of them small ones of ≈ 50 ms, which a warm
 cache serves too (``jaxpush bench`` measures the main job cold and warm). The folder's
 ``jaxpush-programs`` subfolder keeps the traced programs of the big entry points
-(``jaxpush.program_cache``: the tracking and exploration batches, the plant's tables), so a
-warm run does not trace them in Python either; ``off`` turns both off.
+(``jaxpush.program_cache``: the tracking and exploration batches, the plant's tables, the
+oracle's gains), so a warm run does not trace them in Python either; ``off`` turns both off.
 """
 
 import argparse

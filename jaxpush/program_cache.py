@@ -193,8 +193,13 @@ def _environment_digest() -> bytes:
     return hashlib.sha256(_versions + b"\0" + config.encode()).digest()
 
 
-def _aval(x) -> tuple:
-    return (tuple(np.shape(x)), str(x.dtype), bool(getattr(x, "weak_type", False)))
+def _spec(x) -> jax.ShapeDtypeStruct:
+    weak = bool(getattr(x, "weak_type", False))
+    return jax.ShapeDtypeStruct(np.shape(x), x.dtype, weak_type=weak)
+
+
+def _aval(s: jax.ShapeDtypeStruct) -> tuple:
+    return (tuple(s.shape), str(s.dtype), bool(s.weak_type))
 
 
 class _Slot:
@@ -205,16 +210,25 @@ class _Slot:
 class _Program:
     exported: jax.export.Exported
     call: Callable
-    template: Any  # the output pytree, each array replaced by a _Slot
+    template: Any  # the output pytree, each array replaced by a _Slot (what is stored)
+    out_leaves: list  # the template flattened in this process: a treedef does not survive
+    out_tree: Any  # pickling (equinox's sentinels would not be its own), an object does
 
     def outputs(self, arrays: list) -> Any:
-        # Flattened in this process: a treedef does not survive pickling (equinox's
-        # sentinels would not be its own), an object does.
-        leaves, tree = jax.tree_util.tree_flatten(self.template)
         it = iter(arrays)
         return jax.tree_util.tree_unflatten(
-            tree, [next(it) if isinstance(x, _Slot) else x for x in leaves]
+            self.out_tree, [next(it) if isinstance(x, _Slot) else x for x in self.out_leaves]
         )
+
+
+def _program(exported: jax.export.Exported, template: Any) -> _Program:
+    leaves, tree = jax.tree_util.tree_flatten(template)
+    return _Program(exported, jax.jit(exported.call), template, leaves, tree)
+
+
+def _count(counter: str) -> None:
+    with _lock:
+        setattr(_stats, counter, getattr(_stats, counter) + 1)
 
 
 def persistent_jit(fn: Callable) -> Callable:
@@ -238,39 +252,36 @@ def persistent_jit(fn: Callable) -> Callable:
             # inside another jit, vmap or grad: part of that program (an exported call
             # would not batch or differentiate), as eqx.filter_jit nests
             return direct(*args, **kwargs)
+        specs = [_spec(x) for x in leaves]
         try:
             key = hashlib.sha256(
                 where.code_digest
                 + _environment_digest()
                 + name.encode()
-                + _fingerprint((static, tree, [_aval(x) for x in leaves]))
+                + _fingerprint((static, tree, [_aval(s) for s in specs]))
             ).hexdigest()
         except _Uncacheable as e:
-            with _lock:
-                _stats.uncacheable += 1
-                _stats.reasons.append(f"{name}: {e}")
+            _count("uncacheable")
+            _stats.reasons.append(f"{name}: {e}")
             return direct(*args, **kwargs)
         program = programs.get(key)
         if program is not None:
-            with _lock:
-                _stats.memory_hits += 1
+            _count("memory_hits")
         else:
             program = _load(where, key)
             if program is None:
-                program = _export(fn, tree, static, leaves)
+                program = _export(fn, tree, static, specs)
                 _save(where, key, program)
-                with _lock:
-                    _stats.traced += 1
+                _count("traced")
             else:
-                with _lock:
-                    _stats.store_hits += 1
+                _count("store_hits")
             programs[key] = program
         return program.outputs(program.call(*leaves))
 
     return functools.update_wrapper(call, fn)
 
 
-def _export(fn: Callable, tree, static, leaves) -> _Program:
+def _export(fn: Callable, tree, static, specs: list[jax.ShapeDtypeStruct]) -> _Program:
     box: dict[str, Any] = {}
 
     def flat(*xs):
@@ -279,12 +290,8 @@ def _export(fn: Callable, tree, static, leaves) -> _Program:
         box["template"] = jax.tree_util.tree_map(lambda x: _Slot() if eqx.is_array(x) else x, out)
         return [x for x in jax.tree_util.tree_leaves(out) if eqx.is_array(x)]
 
-    specs = [
-        jax.ShapeDtypeStruct(np.shape(x), x.dtype, weak_type=bool(getattr(x, "weak_type", False)))
-        for x in leaves
-    ]
     exported = jax.export.export(jax.jit(flat))(*specs)
-    return _Program(exported, jax.jit(exported.call), box["template"])
+    return _program(exported, box["template"])
 
 
 def _save(where: ProgramStore, key: str, program: _Program) -> None:
@@ -312,4 +319,4 @@ def _load(where: ProgramStore, key: str) -> _Program | None:
         exported = jax.export.deserialize(bytearray(serialized))
     except Exception:  # a damaged or foreign entry: trace again and replace it
         return None
-    return _Program(exported, jax.jit(exported.call), template)
+    return _program(exported, template)
