@@ -43,14 +43,13 @@ import time
 from pathlib import Path
 from typing import Literal
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
+from jaxpush import compiling, control, data, hardware, io, plots, trajectories
 from jaxpush import config as C
-from jaxpush import control, data, hardware, io, plots, trajectories
 from jaxpush import episode as ep
 from jaxpush import pipeline as PL
 from jaxpush.config import ConfigError
@@ -333,7 +332,7 @@ def run(
         episode = ep.TrackingEpisode(
             ctrl0, prepared, sim_cam, track, st0.x_a, st0.x_u, jr.key_data(jr.key(1000 + seed))
         )
-        res = eqx.filter_jit(ep.run)(plant, episode)
+        res = compiling.filter_jit(ep.run)(plant, episode)
         metrics["rollout"] = {k: np.asarray(v).item() for k, v in res.metrics._asdict().items()}
         metrics["rollout"]["noise_px"] = cfg.camera.noise_px
     metrics["load_average"] = list(os.getloadavg())  # the latencies depend on the host's load

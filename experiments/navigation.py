@@ -46,8 +46,8 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
+from jaxpush import compiling, pipeline, plots, trajectories
 from jaxpush import config as C
-from jaxpush import pipeline, plots, trajectories
 from jaxpush import plan as P
 from jaxpush.config import ConfigError
 from jaxpush.report import fmt, fmt_pm, markdown_table
@@ -159,7 +159,7 @@ def make_maps(nav: NavigationSection, dtype=jnp.float32) -> P.ObstacleMap:
         )
 
     keys = jr.split(jr.key(nav.map_seed), nav.n_maps)
-    return jax.jit(jax.vmap(one))(keys)
+    return compiling.jit(jax.vmap(one))(keys)
 
 
 def plan_all(maps: P.ObstacleMap, nav: NavigationSection, plan_cfg: P.PlannerConfig):
@@ -173,7 +173,7 @@ def plan_all(maps: P.ObstacleMap, nav: NavigationSection, plan_cfg: P.PlannerCon
     rrt_cfg = dataclasses.replace(plan_cfg, method="rrt", smooth=False, shortcut=False)
 
     def run(cfg):
-        f = jax.jit(lambda m, k: P.plan_batch(m, start, goal, k, cfg, batched_map=True))
+        f = compiling.jit(lambda m, k: P.plan_batch(m, start, goal, k, cfg, batched_map=True))
         return jax.tree.map(np.asarray, f(maps, keys))
 
     out = {}

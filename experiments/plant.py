@@ -17,8 +17,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpush import compiling, pipeline, plots
 from jaxpush import config as C
-from jaxpush import pipeline, plots
 from jaxpush.config import ConfigError
 from jaxpush.report import fmt, markdown_table
 from jaxpush.sim import plant as pl
@@ -63,14 +63,14 @@ class Config:
 
 
 def _report(params: pl.PlantParams, s: np.ndarray, freqs_hz: np.ndarray, table_size: int):
-    gains = jax.jit(jax.vmap(lambda s: jnp.stack(pl.local_gains(params, s))))(jnp.asarray(s))
-    tb = jax.jit(pl.prepare_tables, static_argnames=("n",))(params, n=table_size)
-    gt = jax.jit(jax.vmap(lambda s: jnp.stack(pl.local_gains(tb, s))))(jnp.asarray(s))
+    gains = compiling.jit(jax.vmap(lambda s: jnp.stack(pl.local_gains(params, s))))(jnp.asarray(s))
+    tb = compiling.jit(pl.prepare_tables, static_argnames=("n",))(params, n=table_size)
+    gt = compiling.jit(jax.vmap(lambda s: jnp.stack(pl.local_gains(tb, s))))(jnp.asarray(s))
     g, e = np.asarray(gains), np.abs(np.asarray(gains) - np.asarray(gt))
     omega = 2 * math.pi * freqs_hz  # rad/s
     speed = np.asarray(jax.vmap(lambda w: pl.lone_robot_speed(params, w))(jnp.asarray(omega)))
     a = float(params.radius)
-    s_star = float(jax.jit(pl.standoff)(params, float(s[0]), float(s[-1])))
+    s_star = float(compiling.jit(pl.standoff)(params, float(s[0]), float(s[-1])))
     n_r_nn = g[:, 1, 0, 0]
 
     def at(s0):

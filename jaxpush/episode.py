@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
-from jaxpush import geometry, trajectories, tree
+from jaxpush import compiling, geometry, trajectories, tree
 from jaxpush._types import Array, Bool, Float, Int, Reference, Scalar, ScalarLike, Vec2
 from jaxpush.control import AbstractController, ControlInfo
 from jaxpush.program_cache import persistent_jit
@@ -347,7 +347,7 @@ def run_batch(plant: AbstractPlant, episodes: TrackingEpisode, every: int = 0) -
     return jax.vmap(lambda ep: run(plant, ep, every))(episodes)
 
 
-@eqx.filter_jit
+@compiling.filter_jit
 def metrics_from_positions(
     track: Track,
     x_a: Float[Array, "T+1 2"],

@@ -41,8 +41,8 @@ import jax.tree_util as jtu
 import numpy as np
 import optax
 
+from jaxpush import compiling, threads, tree
 from jaxpush import config as C
-from jaxpush import threads, tree
 from jaxpush._types import Array, Bool, Float, Int, Scalar
 from jaxpush.data import DataError, Dataset, take_rows, validate
 from jaxpush.model import AbstractModel
@@ -248,7 +248,7 @@ def _padded(ds: Dataset, n: int) -> Dataset:
     return Dataset(**{k: take_rows(getattr(ds, k), idx) for k in ("x_r", "v_u", "v_r", "u")})
 
 
-@eqx.filter_jit
+@compiling.filter_jit
 def _ratios(models, rows):
     return jax.vmap(relative_errors)(models, rows)
 
@@ -358,13 +358,13 @@ def _run_chunk(state: _State, frozen, problem: _Problem, hp: _Static):
     return state, losses, test_loss
 
 
-@eqx.filter_jit
+@compiling.filter_jit
 def _chunk_one(state, frozen, problem, hp):
     _TRACES["one"] += 1
     return _run_chunk(state, frozen, problem, hp)
 
 
-@eqx.filter_jit
+@compiling.filter_jit
 def _chunk_many(state, frozen, problem, hp, shared: bool):
     _TRACES["many"] += 1
     axis = None if shared else 0

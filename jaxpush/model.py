@@ -44,8 +44,8 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
+from jaxpush import compiling, tree
 from jaxpush import config as C
-from jaxpush import tree
 from jaxpush._types import Array, Float, Key, Mat2, Scalar, ScalarLike, Vec2
 from jaxpush.config import ConfigError
 from jaxpush.data import DataError, Dataset
@@ -248,7 +248,7 @@ def _kind_of(model: AbstractModel) -> str:
     raise TypeError(f"unknown model type {type(model).__name__}")
 
 
-@eqx.filter_jit  # one program per row count, not one per operation
+@compiling.filter_jit  # one program per row count, not one per operation
 def _features_at(features, points):
     return jax.vmap(features)(points)
 

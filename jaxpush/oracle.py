@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxpush import rbf
+from jaxpush import compiling, rbf
 from jaxpush._types import Array, Float, Mat2, ScalarLike, Vec2
 from jaxpush.data import Dataset
 from jaxpush.model import AbstractModel, DecoupledModel
@@ -152,14 +152,14 @@ class TruthModel(AbstractModel):
 
 def truth_model(params: pl.PlantParams) -> TruthModel:
     """The :class:`TruthModel` of a plant (tables prepared once, here)."""
-    tables = jax.jit(pl.prepare_tables)(params)
+    tables = compiling.jit(pl.prepare_tables)(params)
     dtype = jnp.asarray(params.radius).dtype
     empty = jnp.zeros((2, 0), dtype)
     r = float(params.radius)
     return TruthModel(tables, empty, empty, _NoFeatures(str(dtype)), r, r)
 
 
-@eqx.filter_jit
+@compiling.filter_jit
 def _predict(truth: AbstractModel, x_r, u):
     return jax.vmap(truth)(x_r, u)
 

@@ -1,4 +1,4 @@
-"""Traced programs kept on disk: :func:`persistent_jit`, an ``eqx.filter_jit`` whose traced
+"""Traced programs kept on disk: :func:`persistent_jit`, a ``compiling.filter_jit`` whose traced
 and lowered program survives the process.
 
 JAX's persistent compilation cache skips XLA's compile, but every new process still traces
@@ -8,7 +8,7 @@ a store set (:func:`use_store`; the CLI sets a ``jaxpush.io.ProgramFolder`` insi
 compilation cache), :func:`persistent_jit` exports the traced program with ``jax.export``
 the first time and, in a later process, calls the deserialized program without running the
 Python function. Without a store, and inside another transformation (jit, vmap, grad), it
-is ``eqx.filter_jit`` exactly.
+is ``compiling.filter_jit`` exactly.
 
 A program is looked up by a SHA-256 key over everything that can change what tracing
 would produce:
@@ -25,14 +25,14 @@ would produce:
 The static part must pickle, and every class and function it refers to must come from
 jaxpush or the libraries whose versions are in the key (:data:`_TRUSTED_ROOTS`): a function
 or a class defined in a notebook or a script, a lambda or a closure cannot be fingerprinted
-(its code is not in the key), and such a call runs through ``eqx.filter_jit`` instead. A
-stored entry that does not load (damaged, another format) is traced again and replaced.
-This module makes the bytes; the store (:class:`ProgramStore`) keeps them and knows the code
-they came from; entries are pickles, trusted like the rest of the user's cache folder. A
-store that cannot be written costs a warning, not the run. The exported program is the
-StableHLO that the direct jit compiles, so the results are bit for bit those of
-``eqx.filter_jit`` (tests/unit/test_program_cache.py; the main job's metrics, compared leaf
-by leaf).
+(its code is not in the key), and such a call runs through ``compiling.filter_jit``
+instead. A stored entry that does not load (damaged, another format) is traced again and
+replaced. This module makes the bytes; the store (:class:`ProgramStore`) keeps them and
+knows the code they came from; entries are pickles, trusted like the rest of the user's
+cache folder. A store that cannot be written costs a warning, not the run. The exported
+program is the StableHLO that the direct jit compiles, compiled with the same options
+(``jaxpush.compiling``), so the results are bit for bit those of ``compiling.filter_jit``
+(tests/unit/test_program_cache.py; the main job's metrics, compared leaf by leaf).
 """
 
 from __future__ import annotations
@@ -52,6 +52,8 @@ from typing import Any, Protocol
 import equinox as eqx
 import jax
 import numpy as np
+
+from jaxpush import compiling
 
 __all__ = [
     "STORE_SUBFOLDER",
@@ -99,7 +101,7 @@ _lock = threading.Lock()
 @dataclass
 class CacheStats:
     """Counters of this process, per kind of lookup (for tests and diagnostics); ``reasons``
-    says why the last calls that could not be keyed ran through ``eqx.filter_jit``."""
+    says why the last calls that could not be keyed ran through ``compiling.filter_jit``."""
 
     memory_hits: int = 0
     store_hits: int = 0
@@ -223,7 +225,7 @@ class _Program:
 
 def _program(exported: jax.export.Exported, template: Any) -> _Program:
     leaves, tree = jax.tree_util.tree_flatten(template)
-    return _Program(exported, jax.jit(exported.call), template, leaves, tree)
+    return _Program(exported, compiling.jit(exported.call), template, leaves, tree)
 
 
 def _count(counter: str) -> None:
@@ -232,14 +234,14 @@ def _count(counter: str) -> None:
 
 
 def persistent_jit(fn: Callable) -> Callable:
-    """``eqx.filter_jit(fn)`` whose traced program is kept in the store (module docstring).
+    """``compiling.filter_jit(fn)`` whose traced program is kept in the store (module docstring).
 
     ``fn`` must be a module-level function of jaxpush (its code is in the key).
     """
     name = f"{fn.__module__}.{fn.__qualname__}"
     if fn.__module__.split(".")[0] != "jaxpush" or "<" in fn.__qualname__:
         raise TypeError(f"persistent_jit: {name} is not a module-level function of jaxpush")
-    direct = eqx.filter_jit(fn)
+    direct = compiling.filter_jit(fn)
     programs: dict[str, _Program] = {}
 
     def call(*args, **kwargs):
@@ -250,7 +252,7 @@ def persistent_jit(fn: Callable) -> Callable:
         leaves, tree = jax.tree_util.tree_flatten(dynamic)
         if any(isinstance(x, jax.core.Tracer) for x in leaves):
             # inside another jit, vmap or grad: part of that program (an exported call
-            # would not batch or differentiate), as eqx.filter_jit nests
+            # would not batch or differentiate), as a jit nests
             return direct(*args, **kwargs)
         specs = [_spec(x) for x in leaves]
         try:
@@ -290,7 +292,7 @@ def _export(fn: Callable, tree, static, specs: list[jax.ShapeDtypeStruct]) -> _P
         box["template"] = jax.tree_util.tree_map(lambda x: _Slot() if eqx.is_array(x) else x, out)
         return [x for x in jax.tree_util.tree_leaves(out) if eqx.is_array(x)]
 
-    exported = jax.export.export(jax.jit(flat))(*specs)
+    exported = compiling.export(flat)(*specs)
     return _program(exported, box["template"])
 
 

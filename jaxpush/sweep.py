@@ -73,8 +73,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
+from jaxpush import compiling, io
 from jaxpush import config as C
-from jaxpush import io
 from jaxpush.config import ConfigError
 from jaxpush.episode import TrackingEpisode as Episode
 from jaxpush.episode import prepare as prepare_plant
@@ -300,7 +300,7 @@ class Runner:
 
             return jax.vmap(one)(b_leaves)
 
-        fn = jax.jit(
+        fn = compiling.jit(
             jax.shard_map(
                 local,
                 mesh=self.mesh,

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from jaxpush import control, trajectories, tree
+from jaxpush import compiling, control, trajectories, tree
 from jaxpush import episode as ep
 from jaxpush.sim import camera as cam
 from jaxpush.sim import plant as pl
@@ -106,7 +106,7 @@ def optimizer(lr: float) -> optax.GradientTransformation:
     return optax.adam(lr)
 
 
-@eqx.filter_jit
+@compiling.filter_jit
 def step(theta, opt_state, names, batch, plant, barrier: Barrier, opt):
     """One Adam step on θ: (θ_new, opt_state, loss at θ, Terms at θ, ∇L(θ))."""
     (loss, terms), g = jax.value_and_grad(batch_loss, has_aux=True)(
@@ -116,7 +116,7 @@ def step(theta, opt_state, names, batch, plant, barrier: Barrier, opt):
     return optax.apply_updates(theta, updates), opt_state, loss, terms, g
 
 
-@eqx.filter_jit
+@compiling.filter_jit
 def evaluate(theta, names, batch: ep.TrackingEpisode, plant):
     def one(e):
         ctrl = set_gains(e.controller, names, theta)

@@ -22,6 +22,7 @@ import numpy as np
 
 import jaxpush.bench.machine as M
 import jaxpush.bench.rig as R
+from jaxpush import compiling
 
 __all__ = ["ACTIVATIONS", "run"]
 
@@ -38,7 +39,7 @@ def _datasets(seeds: int, rows: int):
 
     rig = R.make_rig("lubricated")
     params, tables = rig.params, rig.tables
-    gains = jax.jit(jax.vmap(lambda x: pl.g_true(tables, x)))
+    gains = compiling.jit(jax.vmap(lambda x: pl.g_true(tables, x)))
     rng = np.random.default_rng(0)
     out = []
     for _ in range(seeds):

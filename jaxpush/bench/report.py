@@ -77,6 +77,13 @@ def _throughput(th: dict) -> str:
                     [hydro, plant, str(r["batch"]), str(r["steps"]), fmt(e["median"]), _range(e)]
                     + [fmt(s["median"]), fmt(r["first_call_s"]["value"])]
                 )
+            for r in p.get("xla_defaults", {}).values():
+                e, s = r["episode_steps_per_s"], r["substeps_per_s"]
+                rows.append(
+                    [hydro, f"{plant}, XLA's default options", str(r["batch"]), str(r["steps"])]
+                    + [fmt(e["median"]), _range(e), fmt(s["median"])]
+                    + [fmt(r["first_call_s"]["value"])]
+                )
             lp = p["loop"]
             e = lp["episode_steps_per_s"]
             rows.append(
@@ -93,7 +100,9 @@ def _throughput(th: dict) -> str:
         "**Closed-loop throughput**\n\n"
         + markdown_table(head + ["first call s"], rows)
         + f"\nMedian of {th['setup']['repeats']} timed calls after the first (which compiles); "
-        f"metrics only. Best batched over the Python loop: {ratios}.\n"
+        f'metrics only; "XLA\'s default options": the same program compiled without '
+        "`jaxpush.compiling`'s options. Best batched over the Python loop: "
+        f"{ratios}.\n"
     )
 
 

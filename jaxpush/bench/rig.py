@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
-from jaxpush import control, oracle, trajectories
+from jaxpush import compiling, control, oracle, trajectories
 from jaxpush import episode as ep
 from jaxpush.sim import camera as cam
 from jaxpush.sim import plant as pl
@@ -139,14 +139,15 @@ def batch_inputs(shared: ep.TrackingEpisode, batch: int, seed: int = 0):
     return shared.x_a0[None, :] + jitter, keys
 
 
-def batch_program(plant: pl.AbstractPlant, every: int = 0):
-    """``f(shared, x_a0, keys)``: :func:`jaxpush.episode.run` vmapped over the lanes, jitted;
+def batch_program(plant: pl.AbstractPlant, every: int = 0, xla_defaults: bool = False):
+    """``f(shared, x_a0, keys)``: :func:`jaxpush.episode.run` vmapped over the lanes, jitted
+    (with XLA's default options for ``xla_defaults``, else ``jaxpush.compiling``'s);
     returns the metrics (``every`` = 0) or (metrics, record)."""
 
     def one(shared, x_a0, key):
         return ep.run(plant, shared._replace(x_a0=x_a0, key=key), every)
 
-    @eqx.filter_jit
+    @compiling.filter_jit(xla_defaults=xla_defaults)
     def f(shared, x_a0, keys):
         out = jax.vmap(one, in_axes=(None, 0, 0))(shared, x_a0, keys)
         return out.metrics if every == 0 else (out.metrics, out.traj)
@@ -170,7 +171,7 @@ def sharded_program(plant: pl.AbstractPlant, shared: ep.TrackingEpisode, mesh):
 
     spec = (P(), P("batch"), P("batch"))
     f = jax.shard_map(local, mesh=mesh, in_specs=spec, out_specs=P("batch"), check_vma=False)
-    return jax.jit(f), arrays
+    return compiling.jit(f), arrays
 
 
 class LoopState(NamedTuple):
@@ -203,7 +204,7 @@ def step_program(plant: pl.AbstractPlant, shared: ep.TrackingEpisode):
     carry0 = LoopState(plant.init(shared.params, shared.x_a0, shared.x_u0), ctrl.init())
     T = int(track.refs.x_des.shape[0])
     refs = [jax.tree_util.tree_map(lambda x, i=i: x[i : i + 1], track.refs) for i in range(T)]
-    return jax.jit(step), carry0, refs
+    return compiling.jit(step), carry0, refs
 
 
 def loop_keys(n: int, seed: int = 0) -> list:

@@ -11,7 +11,10 @@ plant (quasi-static, full), in this process:
   loop      :func:`jaxpush.bench.rig.step_program`: one control period per jitted call,
             state kept on the device, called in a Python loop (what a user without vmap
             would do), ``repeats`` passes of ``loop_steps`` periods after a warm-up;
-  batched_over_loop   the best batched episode-steps/s over the loop's.
+  batched_over_loop   the best batched episode-steps/s over the loop's;
+  xla_defaults  (lubricated quasi-static) the batched program at the largest batch up to
+            4096 compiled with XLA's default options instead of ``jaxpush.compiling``'s,
+            beside it in the same process.
 
 Figures: rates (median, min, max over the repeats), first-call seconds, the ratio.
 """
@@ -31,8 +34,8 @@ def _periods(shared) -> int:
     return int(shared.track.refs.x_des.shape[0])
 
 
-def _batched(plant, shared, batches, repeats: int) -> dict:
-    f = R.batch_program(plant)
+def _batched(plant, shared, batches, repeats: int, xla_defaults: bool = False) -> dict:
+    f = R.batch_program(plant, xla_defaults=xla_defaults)
     steps = _periods(shared)
     rows = {}
     for B in batches:
@@ -76,17 +79,22 @@ def _loop(plant, shared, repeats: int) -> dict:
     }
 
 
-def _plant(plant, rig, full: bool, batches, steps, loop_steps, repeats) -> dict:
+def _plant(plant, rig, full: bool, batches, steps, loop_steps, repeats, defaults=False) -> dict:
     params = rig.full_tables if full else rig.tables
-    batched = _batched(plant, R.shared_episode(rig, steps, params), batches, repeats)
+    shared = R.shared_episode(rig, steps, params)
+    batched = _batched(plant, shared, batches, repeats)
     loop = _loop(plant, R.shared_episode(rig, loop_steps, params), repeats)
     best = max(r["episode_steps_per_s"]["median"] for r in batched.values())
-    return {
+    out = {
         "substeps": plant.substeps,
         "batched": batched,
         "loop": loop,
         "batched_over_loop": M.value(best / loop["episode_steps_per_s"]["median"], "x"),
     }
+    if defaults:
+        B = max([b for b in batches if b <= 4096] or [min(batches)])
+        out["xla_defaults"] = _batched(plant, shared, [B], repeats, xla_defaults=True)
+    return out
 
 
 def run(sizes, on_part=None) -> dict:
@@ -110,7 +118,14 @@ def run(sizes, on_part=None) -> dict:
         if on_part:
             on_part(f"{hydro} quasi-static")
         out[hydro]["quasi_static"] = _plant(
-            rig.plant, rig, False, sizes.batches, sizes.steps, sizes.loop_steps, sizes.repeats
+            rig.plant,
+            rig,
+            False,
+            sizes.batches,
+            sizes.steps,
+            sizes.loop_steps,
+            sizes.repeats,
+            defaults=hydro == "lubricated",
         )
         if on_part:
             on_part(f"{hydro} full")

@@ -19,6 +19,7 @@ import numpy as np
 
 import jaxpush.bench.machine as M
 import jaxpush.bench.rig as R
+from jaxpush import compiling
 
 __all__ = ["ENV", "run", "worker"]
 
@@ -75,7 +76,7 @@ def worker(ticks: int, frames: int) -> dict:
         res["errors"][backend] = int(tick.errors)
 
     floor = (
-        jax.jit(lambda c, x: c + x)
+        compiling.jit(lambda c, x: c + x)
         .lower(jnp.zeros(40, jnp.float32), np.zeros(40, np.float32))
         .compile()
     )

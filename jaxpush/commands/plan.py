@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
+from jaxpush import compiling, io, plots
 from jaxpush import config as C
-from jaxpush import io, plots
 from jaxpush import plan as P
 from jaxpush.config import ConfigError
 
@@ -121,7 +121,7 @@ def plan_file(cfg: PlanFile, base_dir: Path = Path(".")):
         raise ConfigError(str(e)) from None
     start = jnp.asarray(ms.start_um, jnp.float32)
     goal = jnp.asarray(ms.goal_um, jnp.float32)
-    f = jax.jit(P.plan, static_argnames="cfg")
+    f = compiling.jit(P.plan, static_argnames="cfg")
     res = jax.tree.map(np.asarray, f(m, start, goal, jr.key(ms.seed), cfg=cfg.plan))
     px = ms.um_per_px
 

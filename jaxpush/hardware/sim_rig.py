@@ -23,11 +23,11 @@ import dataclasses
 import math
 from typing import Any, NamedTuple
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from jaxpush import compiling
 from jaxpush import config as C
 from jaxpush.hardware.cameras import FrameClock, SimulatedCamera
 from jaxpush.hardware.drivers import SimulatedDriver
@@ -48,7 +48,7 @@ prepare_plant = prepare
 
 
 # One jit for every plant of a kind (plants are static modules).
-@eqx.filter_jit
+@compiling.filter_jit
 def _advance(plant, prepared, state, u, dt, key):
     return plant.advance(prepared, state, u, dt, key)
 

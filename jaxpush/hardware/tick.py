@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import jax.tree_util as jtu
 import numpy as np
 
-from jaxpush import control
+from jaxpush import compiling, control
 from jaxpush._types import Observation, Reference, Scalar, Vec2
 from jaxpush.qp import ProxsuiteDiskQP, QPProblem, QPSolution
 
@@ -328,7 +328,7 @@ class ControllerTick:
         self._cvec = self._carry0
         t_c = time.perf_counter()
         if backend == "exact":
-            self._f = jax.jit(self._exact).lower(self._pvec, self._cvec, in_s).compile()
+            self._f = compiling.jit(self._exact).lower(self._pvec, self._cvec, in_s).compile()
         else:
             self._qp = ProxsuiteDiskQP(n_sides=n_sides, eps_abs=eps_abs)
             stage_s = jax.eval_shape(self._stage, self._pvec, self._cvec, in_s)
@@ -341,11 +341,13 @@ class ControllerTick:
                     feasible=jax.ShapeDtypeStruct((), jnp.bool_),
                 )
             )
-            self._pre = jax.jit(self._pre_fn).lower(self._pvec, self._cvec, in_s).compile()
+            self._pre = compiling.jit(self._pre_fn).lower(self._pvec, self._cvec, in_s).compile()
             pre_s = jax.ShapeDtypeStruct((self._stage_layout.size,), dtype_)
             sol_s = jax.ShapeDtypeStruct((self._solution.size,), dtype_)
             self._post = (
-                jax.jit(self._post_fn).lower(self._pvec, self._cvec, in_s, pre_s, sol_s).compile()
+                compiling.jit(self._post_fn)
+                .lower(self._pvec, self._cvec, in_s, pre_s, sol_s)
+                .compile()
             )
         self.compile_s = time.perf_counter() - t_c
         self.k = 0

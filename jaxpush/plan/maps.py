@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import jax.random as jr
 import numpy as np
 
+from jaxpush import compiling
 from jaxpush._types import Array, ArrayLike, Bool, Float, Key, Scalar, Vec2
 from jaxpush.geometry import safe_norm
 from jaxpush.tree import to_device
@@ -414,6 +415,6 @@ def free_path_possible(
     return bool(seen[g])
 
 
-@jax.jit
+@compiling.jit
 def _sdf_many(m: ObstacleMap, pts: Float[Array, "n 2"]) -> Float[Array, " n"]:
     return jax.vmap(lambda p: sdf(m, p))(pts)

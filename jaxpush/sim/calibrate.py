@@ -43,6 +43,7 @@ import numpy as np
 from jaxtyping import Array, Bool, Float
 from scipy.optimize import least_squares
 
+from jaxpush import compiling
 from jaxpush.config import ConfigError
 from jaxpush.sim.params import PlantConfig, PlantParams, params_from_config
 from jaxpush.sim.plant import lone_robot_speed, step_out_frequency
@@ -191,7 +192,7 @@ def _with_values(
     return eqx.tree_at(lambda q: [getattr(q, n) for n in names], base, new)
 
 
-@jax.jit
+@compiling.jit
 def _evaluate(
     log_values: Float[Array, "4"],
     free: Bool[Array, "4"],

@@ -16,7 +16,8 @@ LAYERS = {
     "jaxpush.tree": 0,
     "jaxpush.progress": 0,
     "jaxpush.threads": 0,
-    "jaxpush.program_cache": 0,
+    "jaxpush.compiling": 0,
+    "jaxpush.program_cache": 0.5,  # its programs compile with jaxpush.compiling's options
     # NumPy-only series and jax-only small linear algebra, below hydro.
     "jaxpush.sim.wall_series": 0,
     "jaxpush.sim.smallmat": 0,
@@ -237,6 +238,43 @@ def test_no_environment_mutation_at_import(path):
     me = module_name(path)
     if not within(me, FILE_IO_ALLOWED):
         assert "XLA_FLAGS" not in text or "os.environ[" not in text, f"{me} sets XLA_FLAGS"
+
+
+def direct_jits(path: Path) -> list[int]:
+    """Lines that compile with ``jax.jit`` or ``eqx.filter_jit`` themselves (decorated,
+    called or imported) instead of through ``jaxpush.compiling``."""
+    tree = ast.parse(path.read_text(), filename=str(path))
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Attribute) and node.attr in ("jit", "filter_jit"):
+            if isinstance(node.value, ast.Name) and node.value.id in ("jax", "eqx", "equinox"):
+                out.append(node.lineno)
+        if isinstance(node, ast.ImportFrom) and node.module in ("jax", "equinox"):
+            if any(a.name in ("jit", "filter_jit") for a in node.names):
+                out.append(node.lineno)
+    return out
+
+
+EXPERIMENTS = sorted((ROOT / "experiments").glob("*.py"))
+
+
+@pytest.mark.parametrize("path", MODULES + EXPERIMENTS, ids=lambda p: p.stem)
+def test_programs_compile_through_compiling(path):
+    """One set of XLA options for every program (docs/design.md §4): a second ``jax.jit``
+    of the same computation would otherwise round differently."""
+    if path == PKG / "compiling.py":
+        return
+    lines = direct_jits(path)
+    assert not lines, f"{path.name}:{lines} jits directly; use jaxpush.compiling"
+
+
+def test_direct_jit_rule_flags_each_form(tmp_path):
+    fake = tmp_path / "m.py"
+    fake.write_text(
+        "import jax, equinox as eqx\nfrom jax import jit\n@eqx.filter_jit\ndef f(x): return x\n"
+        "g = jax.jit(f)\nh = jax.vmap(f)\n"
+    )
+    assert direct_jits(fake) == [2, 3, 5]
 
 
 # Calls that touch the file system. Only FILE_IO_ALLOWED modules may make them; every other
