@@ -113,6 +113,15 @@ def test_throughput(run):
                 best = max(best, e["median"])
             loop = p["loop"]["episode_steps_per_s"]["median"]
             assert p["batched_over_loop"]["value"] == pytest.approx(best / loop, rel=1e-9)
+            # the default plant's quasi-static loop again, compiled with XLA's defaults
+            if (hydro, plant) == ("lubricated", "quasi_static"):
+                (d,) = p["xla_defaults"].values()
+                assert d["batch"] == max(b for b in batches if b <= 4096)
+                assert d["steps"] == steps
+            else:
+                assert "xla_defaults" not in p
+    table = bench.table(m)
+    assert "| lubricated | quasi_static, XLA's default options |" in table
 
 
 def test_fit_and_memory(run):

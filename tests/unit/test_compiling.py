@@ -58,7 +58,6 @@ def test_options_keep_only_what_the_backend_takes(monkeypatch):
     got = compiling.options()
     assert "xla_no_such_option" not in got
     assert set(got) <= set(compiling.CANDIDATE_OPTIONS)
-    monkeypatch.setattr(compiling, "_options", None)  # the next test finds them again
 
 
 def test_nested_calls_are_part_of_the_outer_program():
