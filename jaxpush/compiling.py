@@ -7,8 +7,10 @@ YNNPACK library fusions, not reductions or elementwise code
 YNNPACK reduction summed a small axis (the x, y of a distance) in an order that depends on
 the batch width, so a lane of the benchmark's closed loop in a batch of 4096 episodes gave
 other bits than the same lane in a batch of 256 (882 of 2816 metric values differed) or of
-16; with this option a lane's bits do not depend on the width it is batched in, beyond
-width 1, which XLA compiles as a program of its own (``tests/unit/test_compiling.py``). The
+16; with this option the lanes of batches from 16 to 4096 are the same bits
+(``tests/unit/test_compiling.py``). Narrower batches can still differ in the last bits (a
+batch of one is a program of its own; a sweep's shards of 3 lanes differed from the same 12
+lanes on one device). The
 benchmark times the quasi-static loop compiled both ways side by side (``jaxpush bench``).
 
 The options are found once per process, at the first compile of a jaxpush program (not at

@@ -381,8 +381,8 @@ def track_many(
     (``jaxpush.episode.pad_track``), so the results are those of one :func:`track` per
     trajectory at one compile instead of one per length (the same arithmetic per lane; under
     ``jaxpush.compiling``'s options a lane's bits did not depend on the batch width in
-    tests/unit/test_compiling.py, widths 16 to 4096, but a batch of one is a program of its
-    own and may round the last bit differently, which a long closed loop can amplify)."""
+    tests/unit/test_compiling.py, widths 16 to 4096, but narrower batches may round the
+    last bit differently, which a long closed loop can amplify)."""
     dt = rig.dt
     k = max(record_every, 1)
     cut = []

@@ -1,5 +1,5 @@
 """jaxpush.compiling: every program compiles with one set of XLA options, under which a
-lane's bits do not depend on the batch width it runs in."""
+lane's bits are the same in batches of 16 to 4096 lanes."""
 
 import equinox as eqx
 import jax
@@ -38,7 +38,7 @@ def _differing(f) -> dict[int, int]:
     return out
 
 
-def test_a_lane_gives_the_same_bits_at_every_batch_width():
+def test_a_lane_gives_the_same_bits_at_batch_widths_16_to_4096():
     assert set(_differing(compiling.jit(jax.vmap(_lane))).values()) == {0}
 
 
@@ -91,7 +91,7 @@ def test_wrappers_lower_and_bind_like_jax():
 
 
 @pytest.mark.slow
-def test_a_tracking_lane_does_not_depend_on_the_batch_width():
+def test_a_tracking_lane_is_the_same_in_batches_of_64_and_1024():
     """The benchmark's closed loop (quasi-static lubricated plant, planted model, exact QP):
     lanes 0..63 of a batch of 1024 episodes are those of a batch of 64, bit for bit."""
     import jaxpush.bench.rig as R
