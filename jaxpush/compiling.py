@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 from jax._src import core as _jax_core  # trace_state_clean: no public spelling
 
-__all__ = ["CANDIDATE_OPTIONS", "export", "filter_jit", "jit", "options"]
+__all__ = ["CANDIDATE_OPTIONS", "export", "filter_jit", "jit", "options", "top_level"]
 
 # option -> value, in the syntax of XLA's flags; each kept only where the backend takes it
 CANDIDATE_OPTIONS: dict[str, str] = {
@@ -64,11 +64,11 @@ def options() -> dict[str, str]:
         return dict(_options)
 
 
-def _top_level(args, kwargs) -> bool:
-    """Whether a call compiles a program of its own: not inside another jit, vmap or grad
-    (XLA's options are taken by a top-level program only; a nested one is part of the outer
-    program and compiles with its options)."""
-    if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((args, kwargs))):
+def top_level(args) -> bool:
+    """Whether a call with arguments ``args`` (any pytree) compiles a program of its own:
+    not inside another jit, vmap or grad. XLA takes options from a top-level program only;
+    a nested call is part of the outer program and compiles with its options."""
+    if any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves(args)):
         return False
     clean = getattr(_jax_core, "trace_state_clean", None)  # also: no tracer among the args
     return True if clean is None else bool(clean())
@@ -95,10 +95,10 @@ class _Lazy:
             return self._top if top else self._nested
 
     def __call__(self, *args, **kwargs):
-        return self._get(_top_level(args, kwargs))(*args, **kwargs)
+        return self._get(top_level((args, kwargs)))(*args, **kwargs)
 
     def lower(self, *args, **kwargs):
-        return self._get(_top_level(args, kwargs)).lower(*args, **kwargs)
+        return self._get(top_level((args, kwargs))).lower(*args, **kwargs)
 
     def __get__(self, obj, objtype=None):  # a decorated method binds like a function
         return self if obj is None else functools.partial(self, obj)

@@ -250,7 +250,7 @@ def persistent_jit(fn: Callable) -> Callable:
             return direct(*args, **kwargs)
         dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
         leaves, tree = jax.tree_util.tree_flatten(dynamic)
-        if any(isinstance(x, jax.core.Tracer) for x in leaves):
+        if not compiling.top_level(leaves):
             # inside another jit, vmap or grad: part of that program (an exported call
             # would not batch or differentiate), as a jit nests
             return direct(*args, **kwargs)

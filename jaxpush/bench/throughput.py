@@ -79,7 +79,7 @@ def _loop(plant, shared, repeats: int) -> dict:
     }
 
 
-def _plant(plant, rig, full: bool, batches, steps, loop_steps, repeats, defaults=False) -> dict:
+def _plant(plant, rig, full: bool, batches, steps, loop_steps, repeats, xla_defaults=False):
     params = rig.full_tables if full else rig.tables
     shared = R.shared_episode(rig, steps, params)
     batched = _batched(plant, shared, batches, repeats)
@@ -91,7 +91,7 @@ def _plant(plant, rig, full: bool, batches, steps, loop_steps, repeats, defaults
         "loop": loop,
         "batched_over_loop": M.value(best / loop["episode_steps_per_s"]["median"], "x"),
     }
-    if defaults:
+    if xla_defaults:
         B = max([b for b in batches if b <= 4096] or [min(batches)])
         out["xla_defaults"] = _batched(plant, shared, [B], repeats, xla_defaults=True)
     return out
@@ -125,7 +125,7 @@ def run(sizes, on_part=None) -> dict:
             sizes.steps,
             sizes.loop_steps,
             sizes.repeats,
-            defaults=hydro == "lubricated",
+            xla_defaults=hydro == "lubricated",
         )
         if on_part:
             on_part(f"{hydro} full")

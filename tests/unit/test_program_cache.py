@@ -149,6 +149,7 @@ def test_inside_a_transformation_it_is_part_of_the_outer_program(store):
     g = jax.grad(lambda y: f(y).sum())(x)
     np.testing.assert_allclose(g, x / jnp.array([[5.0], [10.0]]), rtol=1e-6)
     np.testing.assert_array_equal(jax.jit(f)(x), [5.0, 10.0])
+    np.testing.assert_array_equal(jax.jit(lambda: f(x))(), [5.0, 10.0])  # concrete args
     assert not _files(store)
 
 
