@@ -51,6 +51,7 @@ from jaxpush.hardware.serial import (
 )
 from jaxpush.hardware.sim_rig import RigConfig, RigPlant, RigTruth, SimRig, prepare_plant
 from jaxpush.hardware.tick import (
+    SEQUENTIAL_BUFFER_BYTES,
     ControllerTick,
     Layout,
     QPStage,
@@ -86,6 +87,7 @@ __all__ = [
     "LoopSummary",
     "OpenCVCamera",
     "QPStage",
+    "SEQUENTIAL_BUFFER_BYTES",
     "RealTimeLoop",
     "ReplayResult",
     "RigConfig",

@@ -4,12 +4,17 @@
 calls per frame (:data:`Tick`); :func:`make_tick` builds one from any controller of
 :mod:`jaxpush.control` (:class:`ControllerTick`, with the exact QP or a proxsuite QP).
 
-Every buffer that crosses into the compiled step is one flat vector whose fields are named
-by a :class:`Layout` (built from a pytree's leaf paths and shapes): the controller's arrays,
-the frame input :class:`TickInput`, the carry :class:`TickCarry` (controller state, then u
-and the diagnostics of the last tick) and, for proxsuite, :class:`QPStage` and
-:class:`jaxpush.qp.QPSolution`. Packing and unpacking go through the same layout, so no
-offset is written by hand.
+Every argument that crosses into the compiled step is a few flat vectors ("parts") whose
+fields are named by a :class:`Layout` (built from a pytree's leaf paths and shapes): the
+controller's arrays, the frame input :class:`TickInput`, the carry :class:`TickCarry`
+(controller state, then u and the diagnostics of the last tick) and, for proxsuite, the QP
+of :class:`QPStage` and :class:`jaxpush.qp.QPSolution`. Packing and unpacking go through the
+same layout, so no offset is written by hand. A part holds at most
+:data:`SEQUENTIAL_BUFFER_BYTES`: XLA's CPU runtime runs a program whose every buffer is that
+small kernel after kernel on the calling thread instead of through its dataflow executor
+(which, for the tick's ≈ 110 tiny kernels, cost a quarter of the executable's time). In
+float32 that holds for controllers of up to 64 neurons; with 128 a weight matrix alone is
+larger and the step runs through the dataflow executor again (same results, slower).
 
 Units: s, µm, rad/s.
 """
@@ -33,6 +38,7 @@ __all__ = [
     "ControllerTick",
     "Layout",
     "QPStage",
+    "SEQUENTIAL_BUFFER_BYTES",
     "Tick",
     "TickCarry",
     "TickInfo",
@@ -42,6 +48,13 @@ __all__ = [
 ]
 
 Tick = Callable[[float, np.ndarray | None, np.ndarray | None, bool], tuple[np.ndarray, Mapping]]
+
+# XLA:CPU's ThunkExecutor runs a program's kernels in sequence on the calling thread when no
+# kernel touches a buffer larger than this (`execute_sequential_buffer_threshold`, xla/
+# backends/cpu/runtime/thunk_executor.h); otherwise every kernel goes through its dataflow
+# executor. The 32-neuron adaptive tick's executable, side by side in one process: 94 µs
+# median with one vector per argument (204 and 162 float32), 71 µs in parts, the same bits.
+SEQUENTIAL_BUFFER_BYTES = 512
 
 
 def info_numbers(info) -> dict[str, float | list]:
@@ -67,11 +80,13 @@ def info_numbers(info) -> dict[str, float | list]:
 
 
 class Leaf(NamedTuple):
-    """One field of a :class:`Layout`: its dotted name, shape, dtype and place."""
+    """One field of a :class:`Layout`: its dotted name, shape, dtype, the part that holds it
+    and its place in that part."""
 
     name: str
     shape: tuple[int, ...]
     dtype: np.dtype
+    part: int
     slice: slice
 
 
@@ -86,30 +101,40 @@ def _path_name(path) -> str:
 
 
 class Layout:
-    """The leaves of a pytree ↔ named slices of one flat vector of a single dtype.
+    """The leaves of a pytree ↔ named slices of a tuple of flat vectors ("parts") of one
+    dtype.
 
     Built from an example tree (arrays or ``jax.ShapeDtypeStruct``); each leaf is named by
     its path (``"state.adapt.W_u"``, ``"u"``, ``"info.s"``) and keeps its shape and dtype, so
-    :meth:`unpack` restores the tree exactly (casts to the vector's float dtype are exact
-    for bools and small ints). One vector per executable argument: the compiled call costs
-    one buffer per argument instead of one per pytree leaf.
+    :meth:`unpack` restores the tree exactly (casts to the vectors' float dtype are exact
+    for bools and small ints). Leaves fill parts in tree order; a part takes at most
+    ``max_part_size`` elements (None: everything is one part) and a leaf is never cut, so a
+    leaf larger than that is a part of its own. An executable argument costs one buffer per
+    part instead of one per pytree leaf.
     """
 
-    def __init__(self, tree):
+    def __init__(self, tree, max_part_size: int | None = None):
+        if max_part_size is not None and max_part_size < 1:
+            raise ValueError(f"max_part_size: expected a positive size, got {max_part_size!r}")
         with_paths, self.treedef = jtu.tree_flatten_with_path(tree)
-        leaves, i = [], 0
+        leaves, sizes = [], [0]
         for path, x in with_paths:
             shape = tuple(np.shape(x))
             n = math.prod(shape)
+            if max_part_size is not None and sizes[-1] and sizes[-1] + n > max_part_size:
+                sizes.append(0)
+            i = sizes[-1]
             dtype = np.dtype(jnp.result_type(x))
-            leaves.append(Leaf(_path_name(path), shape, dtype, slice(i, i + n)))
-            i += n
+            leaves.append(Leaf(_path_name(path), shape, dtype, len(sizes) - 1, slice(i, i + n)))
+            sizes[-1] += n
         self.leaves: tuple[Leaf, ...] = tuple(leaves)
-        self.size: int = i
+        self.part_sizes: tuple[int, ...] = tuple(sizes)
+        self.size: int = sum(sizes)
         self._by_name = {leaf.name: leaf for leaf in leaves}
+        self._host_plan = [(f.part, f.slice, len(f.shape)) for f in leaves]
 
-    def __getitem__(self, name: str) -> slice:
-        return self._by_name[name].slice
+    def __getitem__(self, name: str) -> Leaf:
+        return self._by_name[name]
 
     def names(self, prefix: str = "") -> list[str]:
         """Leaf names (those under ``prefix.`` when given)."""
@@ -117,28 +142,39 @@ class Layout:
             return [leaf.name for leaf in self.leaves]
         return [leaf.name for leaf in self.leaves if leaf.name.startswith(prefix + ".")]
 
-    def pack(self, tree, dtype) -> jax.Array:
-        """``tree`` (same structure) → one vector of ``dtype`` (traceable)."""
-        leaves = self.treedef.flatten_up_to(tree)
-        if not leaves:
-            return jnp.zeros((0,), dtype)
-        return jnp.concatenate([jnp.ravel(jnp.asarray(x)).astype(dtype) for x in leaves])
+    def specs(self, dtype) -> tuple[jax.ShapeDtypeStruct, ...]:
+        """The parts as abstract arrays of ``dtype`` (to compile against)."""
+        return tuple(jax.ShapeDtypeStruct((n,), dtype) for n in self.part_sizes)
 
-    def pack_host(self, tree, dtype) -> np.ndarray:
-        """Like :meth:`pack`, in NumPy (the per-frame input on the host)."""
-        out = np.empty(self.size, dtype)
+    def pack(self, tree, dtype) -> tuple[jax.Array, ...]:
+        """``tree`` (same structure) → the parts, vectors of ``dtype`` (traceable)."""
+        parts = [[] for _ in self.part_sizes]
         for leaf, x in zip(self.leaves, self.treedef.flatten_up_to(tree), strict=True):
-            out[leaf.slice] = np.ravel(x)
-        return out
+            parts[leaf.part].append(jnp.ravel(jnp.asarray(x)).astype(dtype))
+        return tuple(jnp.concatenate(p) if p else jnp.zeros((0,), dtype) for p in parts)
 
-    def unpack(self, vec):
-        """One vector (JAX or NumPy) → the tree, each leaf in its own shape and dtype."""
-        leaves = [vec[f.slice].reshape(f.shape).astype(f.dtype) for f in self.leaves]
+    def pack_host(self, tree, dtype) -> tuple[np.ndarray, ...]:
+        """Like :meth:`pack`, in NumPy (the per-frame input on the host: a few µs)."""
+        out = [np.empty(n, dtype) for n in self.part_sizes]
+        leaves = self.treedef.flatten_up_to(tree)
+        for (part, where, nd), x in zip(self._host_plan, leaves, strict=True):
+            out[part][where] = x if nd <= 1 else np.ravel(x)
+        return tuple(out)
+
+    def unpack(self, parts):
+        """The parts (JAX or NumPy vectors) → the tree, each leaf in its shape and dtype."""
+        if len(parts) != len(self.part_sizes):
+            raise ValueError(f"parts: expected {len(self.part_sizes)} vectors, got {len(parts)}")
+        leaves = [parts[f.part][f.slice].reshape(f.shape).astype(f.dtype) for f in self.leaves]
         return jtu.tree_unflatten(self.treedef, leaves)
 
 
 def _spec_of(x) -> jax.ShapeDtypeStruct:
     return jax.ShapeDtypeStruct(np.shape(x), jnp.result_type(x))
+
+
+def _host(parts) -> tuple[np.ndarray, ...]:
+    return tuple(np.asarray(p) for p in parts)
 
 
 def _zeros_like(spec):
@@ -185,14 +221,15 @@ class TickCarry(NamedTuple):
 
 class QPStage(NamedTuple):
     """The proxsuite backend's hand-over from ``pre`` to the host QP and ``post``: the QP
-    in standard form and what the controller's ``finish`` needs."""
+    in standard form (read back to the host) and what the controller's ``finish`` needs
+    (it stays on the device); each field has a layout of its own."""
 
     problem: QPProblem
     pending: Any
 
 
 class TickInfo(Mapping):
-    """Per-tick diagnostics as a read-only mapping over the carry vector.
+    """Per-tick diagnostics as a read-only mapping over the carry's parts read back.
 
     Keys are the :class:`jaxpush.control.ControlInfo` fields (``s``, ``active``,
     ``constraint``, ``feasible``, ``xdot_u_pred`` …, scalars as float, vectors as (n,)
@@ -202,23 +239,24 @@ class TickInfo(Mapping):
     key when the tick failed.
     """
 
-    __slots__ = ("_vec", "_slices", "_extra")
+    __slots__ = ("_parts", "_leaves", "_extra")
 
-    def __init__(self, vec: np.ndarray, slices: Mapping[str, slice], extra=None):
-        self._vec, self._slices, self._extra = vec, slices, extra or {}
+    def __init__(self, parts: Mapping[int, np.ndarray], leaves: Mapping[str, Leaf], extra=None):
+        self._parts, self._leaves, self._extra = parts, leaves, extra or {}
 
     def __getitem__(self, key):
         if key in self._extra:
             return self._extra[key]
-        s = self._slices[key]
-        return float(self._vec[s.start]) if s.stop == s.start + 1 else self._vec[s].copy()
+        leaf = self._leaves[key]
+        vec, s = self._parts[leaf.part], leaf.slice
+        return float(vec[s.start]) if s.stop == s.start + 1 else vec[s].copy()
 
     def __iter__(self):
-        yield from self._slices
+        yield from self._leaves
         yield from self._extra
 
     def __len__(self):
-        return len(self._slices) + len(self._extra)
+        return len(self._leaves) + len(self._extra)
 
     def __repr__(self):
         return f"TickInfo({dict(self)!r})"
@@ -235,8 +273,9 @@ class ControllerTick:
     Backends:
       "exact"      ``control.step`` (the exact closed-form QP inside) compiled ahead of
                    time as ONE XLA executable ``carry' = f(params, carry, input)`` over
-                   three flat vectors (module docstring): the controller's arrays, the
-                   :class:`TickCarry` (it stays a device array between ticks) and the
+                   the parts of three layouts (module docstring): the controller's
+                   arrays, the :class:`TickCarry` (it stays on the device between ticks;
+                   the host reads back the part that holds u and the diagnostics) and the
                    :class:`TickInput` of this frame. Any controller of
                    :mod:`jaxpush.control` works.
       "proxsuite"  any controller (``problem`` → host QP → ``finish``): two compiled
@@ -304,24 +343,27 @@ class ControllerTick:
         self.set_references(references, dt=dt, t0=t0)
 
         dtype_ = self.dtype
-        self._params = Layout(arrays)
-        self._input = Layout(TickInput.spec(dtype_))
+        part = SEQUENTIAL_BUFFER_BYTES // np.dtype(dtype_).itemsize
+        self._params = Layout(arrays, part)
+        self._input = Layout(TickInput.spec(dtype_), part)
         state_s = jtu.tree_map(_spec_of, state0)
-        in_s = jax.ShapeDtypeStruct((self._input.size,), dtype_)
-        p_s = jax.ShapeDtypeStruct((self._params.size,), dtype_)
+        in_s = self._input.specs(dtype_)
+        p_s = self._params.specs(dtype_)
 
         def info_of(p, s, i):
             return control.step(self._controller(p), s, *self._frame(i))[2]
 
         info_s = self._emitted(jax.eval_shape(info_of, p_s, state_s, in_s))
         self._carry_spec = TickCarry(state_s, jax.ShapeDtypeStruct((2,), dtype_), info_s)
-        self._carry = Layout(self._carry_spec)
+        self._carry = Layout(self._carry_spec, part)
         info_keys = [n.split(".", 1)[1] for n in self._carry.names("info")]
-        self._info_slices = {
+        self._info_leaves = {
             "u": self._carry["u"],
             **{k: self._carry["info." + k] for k in info_keys},
         }
-        self._u_slice = self._carry["u"]
+        # the parts the host reads after every tick (u and the diagnostics follow the state)
+        self._report_parts = sorted({leaf.part for leaf in self._info_leaves.values()})
+        self._u_leaf = self._carry["u"]
 
         self._pvec = jax.device_put(self._params.pack(arrays, dtype_))
         self._carry0 = jax.device_put(self._carry_of_state(state0))
@@ -332,21 +374,22 @@ class ControllerTick:
         else:
             self._qp = ProxsuiteDiskQP(n_sides=n_sides, eps_abs=eps_abs)
             stage_s = jax.eval_shape(self._stage, self._pvec, self._cvec, in_s)
-            self._stage_layout = Layout(stage_s)
-            self._problem_layout = Layout(stage_s.problem)  # the leading fields of a stage
+            self._problem_layout = Layout(stage_s.problem, part)
+            self._pending_layout = Layout(stage_s.pending, part)
             self._solution = Layout(
                 QPSolution(
                     u=jax.ShapeDtypeStruct((2,), dtype_),
                     active=jax.ShapeDtypeStruct((), jnp.int32),
                     feasible=jax.ShapeDtypeStruct((), jnp.bool_),
-                )
+                ),
+                part,
             )
             self._pre = compiling.jit(self._pre_fn).lower(self._pvec, self._cvec, in_s).compile()
-            pre_s = jax.ShapeDtypeStruct((self._stage_layout.size,), dtype_)
-            sol_s = jax.ShapeDtypeStruct((self._solution.size,), dtype_)
+            pending_s = self._pending_layout.specs(dtype_)
+            sol_s = self._solution.specs(dtype_)
             self._post = (
                 compiling.jit(self._post_fn)
-                .lower(self._pvec, self._cvec, in_s, pre_s, sol_s)
+                .lower(self._pvec, self._cvec, in_s, pending_s, sol_s)
                 .compile()
             )
         self.compile_s = time.perf_counter() - t_c
@@ -393,7 +436,7 @@ class ControllerTick:
             raise ValueError("references: non-finite x_des or v_des")
         return np.concatenate([x, v], axis=1)
 
-    def _carry_of_state(self, state) -> jax.Array:
+    def _carry_of_state(self, state) -> tuple[jax.Array, ...]:
         """A carry holding ``state``, with u and the diagnostics zero."""
         spec = self._carry_spec
         return self._carry.pack(
@@ -426,13 +469,17 @@ class ControllerTick:
         return QPStage(*self._controller(pvec).problem(state, *self._frame(ivec)))
 
     def _pre_fn(self, pvec, cvec, ivec):
-        return self._stage_layout.pack(self._stage(pvec, cvec, ivec), self.dtype)
+        stage = self._stage(pvec, cvec, ivec)
+        return (
+            self._problem_layout.pack(stage.problem, self.dtype),
+            self._pending_layout.pack(stage.pending, self.dtype),
+        )
 
-    def _post_fn(self, pvec, cvec, ivec, pre, sol):
+    def _post_fn(self, pvec, cvec, ivec, pending, sol):
         ctrl = self._controller(pvec)
         state = self._carry.unpack(cvec).state
         obs, _ = self._frame(ivec)
-        pending = self._stage_layout.unpack(pre).pending
+        pending = self._pending_layout.unpack(pending)
         u, state, info = ctrl.finish(state, obs, pending, self._solution.unpack(sol))
         carry = TickCarry(state, u.astype(self.dtype), self._emitted(info))
         return self._carry.pack(carry, self.dtype)
@@ -443,15 +490,17 @@ class ControllerTick:
         inp = self._input.pack_host(TickInput(0.0, z, z, 0.0, x_des, z), self._np_dtype)
         for _ in range(3):  # the first calls build the C++ fast path and allocate
             if self.backend == "exact":
-                np.asarray(self._f(self._pvec, self._carry0, inp))
+                _host(self._f(self._pvec, self._carry0, inp))
             else:
-                pre = np.asarray(self._pre(self._pvec, self._carry0, inp))
-                self._solve(pre)
-                q = np.zeros(self._solution.size, self._np_dtype)
-                np.asarray(self._post(self._pvec, self._carry0, inp, pre, q))
+                problem, pending = self._pre(self._pvec, self._carry0, inp)
+                self._solve(problem)
+                q = self._solution.pack_host(
+                    QPSolution(u=z, active=0, feasible=0.0), self._np_dtype
+                )
+                _host(self._post(self._pvec, self._carry0, inp, pending, q))
 
-    def _solve(self, pre: np.ndarray) -> np.ndarray:
-        u, qi = self._qp.solve(*self._problem_layout.unpack(pre))
+    def _solve(self, problem) -> tuple[np.ndarray, ...]:
+        u, qi = self._qp.solve(*self._problem_layout.unpack(_host(problem)))
         self._qp_iter = qi.iterations
         sol = QPSolution(u=u, active=qi.active, feasible=float(qi.feasible))
         return self._solution.pack_host(sol, self._np_dtype)
@@ -464,7 +513,8 @@ class ControllerTick:
             a = np.asarray(x, np.float64).reshape(-1)
         except (TypeError, ValueError):
             return last, False
-        if a.shape != (2,) or not np.isfinite(a).all():
+        # math.isfinite on the two floats: a tenth of np.isfinite(a).all() per frame
+        if a.shape != (2,) or not (math.isfinite(a[0]) and math.isfinite(a[1])):
             return last, False
         return a, True
 
@@ -503,17 +553,18 @@ class ControllerTick:
             if self.backend == "exact":
                 cvec = self._f(self._pvec, self._cvec, inp)
             else:
-                pre = self._pre(self._pvec, self._cvec, inp)
-                q = self._solve(np.asarray(pre))
-                cvec = self._post(self._pvec, self._cvec, inp, pre, q)
+                problem, pending = self._pre(self._pvec, self._cvec, inp)
+                q = self._solve(problem)
+                cvec = self._post(self._pvec, self._cvec, inp, pending, q)
                 extra["qp_iterations"] = float(self._qp_iter)
-            out = np.asarray(cvec)
-            u = out[self._u_slice].astype(np.float64)
-            if not np.isfinite(u).all():
+            out = {i: np.asarray(cvec[i]) for i in self._report_parts}
+            u_leaf = self._u_leaf
+            u = out[u_leaf.part][u_leaf.slice].astype(np.float64)
+            if not (math.isfinite(u[0]) and math.isfinite(u[1])):
                 raise FloatingPointError("non-finite command")
             self._cvec = cvec
             self.k = k + 1
-            return u, TickInfo(out, self._info_slices, extra)
+            return u, TickInfo(out, self._info_leaves, extra)
         except Exception as e:  # the loop must never see an exception from the tick
             self.errors += 1
             self.last_error = f"{type(e).__name__}: {e}"
@@ -533,7 +584,7 @@ class ControllerTick:
     @property
     def state(self):
         """The controller state after the last tick (host NumPy leaves)."""
-        return self._carry.unpack(np.asarray(self._cvec)).state
+        return self._carry.unpack(_host(self._cvec)).state
 
 
 def make_tick(

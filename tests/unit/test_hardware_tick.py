@@ -238,22 +238,107 @@ def test_layout_packs_and_unpacks_a_pytree_by_name():
     tree = {"a": jnp.arange(3, dtype=jnp.int32), "b": (jnp.full((2, 2), 0.5), jnp.array(True))}
     lay = hardware.Layout(tree)
     assert lay.names() == ["a", "b.0", "b.1"] and lay.names("b") == ["b.0", "b.1"]
-    assert lay["a"] == slice(0, 3) and lay["b.0"] == slice(3, 7) and lay["b.1"] == slice(7, 8)
-    vec = lay.pack(tree, jnp.float32)
-    assert vec.shape == (lay.size,) == (8,)
-    np.testing.assert_array_equal(lay.pack_host(tree, np.float32), np.asarray(vec))
-    back = lay.unpack(vec)
+    assert [lay[n].slice for n in ("a", "b.0", "b.1")] == [slice(0, 3), slice(3, 7), slice(7, 8)]
+    (vec,) = lay.pack(tree, jnp.float32)
+    assert vec.shape == (lay.size,) == (8,) and lay.part_sizes == (8,)
+    np.testing.assert_array_equal(lay.pack_host(tree, np.float32)[0], np.asarray(vec))
+    back = lay.unpack((vec,))
     for x, y in zip(jax.tree_util.tree_leaves(tree), jax.tree_util.tree_leaves(back), strict=True):
         assert x.dtype == y.dtype and x.shape == y.shape
         np.testing.assert_array_equal(x, y)
     with pytest.raises(ValueError):
         lay.pack({"a": tree["a"]}, jnp.float32)  # a tree of another structure
+    with pytest.raises(ValueError, match="parts"):
+        lay.unpack((vec, vec))
+
+
+def test_layout_cuts_parts_at_leaf_boundaries():
+    """Leaves fill parts of at most max_part_size in order, are never cut, and one larger
+    than a part is a part of its own; the tree comes back exactly."""
+    tree = {"a": jnp.arange(3.0), "b": jnp.arange(4.0) + 10, "c": jnp.arange(9.0) + 20, "d": 1.5}
+    lay = hardware.Layout(tree, max_part_size=7)
+    assert lay.part_sizes == (7, 9, 1)
+    assert [(lay[n].part, lay[n].slice) for n in "abcd"] == [
+        (0, slice(0, 3)),
+        (0, slice(3, 7)),
+        (1, slice(0, 9)),
+        (2, slice(0, 1)),
+    ]
+    parts = lay.pack(tree, jnp.float32)
+    assert [p.shape for p in parts] == [(7,), (9,), (1,)]
+    for p, q in zip(parts, lay.pack_host(tree, np.float32), strict=True):
+        np.testing.assert_array_equal(np.asarray(p), q)
+    back = lay.unpack(parts)
+    for k in tree:
+        np.testing.assert_array_equal(np.asarray(back[k]), np.asarray(tree[k]))
+    with pytest.raises(ValueError, match="max_part_size"):
+        hardware.Layout(tree, max_part_size=0)
+
+
+@pytest.fixture(scope="module")
+def tick32():
+    """A 32-neuron tick (the bench's): its flat arrays would exceed the sequential threshold."""
+    c = control.make_controller(control.ControlConfig(), true_model(32), x_r_avg())
+    return hardware.make_tick(c, None, _inputs()[3], warmup=False)
+
+
+def test_tick_buffers_are_small_enough_to_run_in_sequence(tick32):
+    """Every part of the tick's arguments and carry fits XLA:CPU's sequential threshold,
+    though the parameters (204 float32) and the carry (162) as one vector each would not."""
+    limit = hardware.SEQUENTIAL_BUFFER_BYTES
+    item = np.dtype(tick32.dtype).itemsize
+    for lay in (tick32._params, tick32._carry, tick32._input):
+        assert max(lay.part_sizes) * item <= limit, lay.part_sizes
+    assert tick32._params.size * item > limit and tick32._carry.size * item > limit
+    # u and the diagnostics share the one part the host reads back per tick
+    assert len(tick32._report_parts) == 1 and len(tick32._carry.part_sizes) == 2
+
+
+_SEQUENTIAL_PROBE = """
+import jax, numpy as np
+from jaxpush import control, hardware
+from tests.support.inclass import true_model, x_r_avg
+c = control.make_controller(control.ControlConfig(), true_model(32), x_r_avg())
+x = np.zeros((5, 2), np.float32)
+print("COMPILE", flush=True)
+hardware.make_tick(c, None, (x, x), warmup=False)
+print("DONE", flush=True)
+"""
+
+
+@pytest.mark.slow
+def test_xla_runs_the_tick_program_in_sequence():
+    """XLA:CPU's own log (thunk_executor, verbosity 2): the tick's executable runs its
+    kernels in sequence. Skipped on a jaxlib that does not write that line."""
+    import os
+    import re
+    import subprocess
+    import sys
+
+    env = dict(os.environ, TF_CPP_VMODULE="thunk_executor=2", TF_CPP_MIN_LOG_LEVEL="0")
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    log = subprocess.run(
+        [sys.executable, "-c", _SEQUENTIAL_PROBE],
+        env=env,
+        cwd=root,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        timeout=600,
+        check=True,
+    ).stdout
+    tail = log[log.index("COMPILE") : log.index("DONE")]
+    found = re.findall(r"ThunkExecutor with (\d+) (?:thunks|nodes).*is_sequential=(\w+)", tail)
+    if not found:
+        pytest.skip("this jaxlib's thunk executor does not log its execution mode")
+    n, sequential = max(found, key=lambda f: int(f[0]))
+    assert int(n) > 50 and sequential == "true", found
 
 
 def test_tick_input_and_carry_layouts_name_every_field(exact_tick):
     inp = hardware.Layout(hardware.TickInput.spec(jnp.float32))
     assert inp.names() == list(hardware.TickInput._fields)
-    assert [inp[n] for n in ("t", "x_a", "valid", "v_des")] == [
+    assert [inp[n].slice for n in ("t", "x_a", "valid", "v_des")] == [
         slice(0, 1),
         slice(1, 3),
         slice(5, 6),
