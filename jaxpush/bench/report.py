@@ -55,6 +55,14 @@ def _tick(t: dict) -> str:
         f = t[key]
         rows.append([label] + [fmt(f[k]) for k in ("median", "p10", "p90", "p99")] + [_range(f)])
     s = t["setup"]
+    parts = s.get("part_sizes")  # absent in runs before the tick's arguments came in parts
+    parts = (
+        " The exact step's arguments in parts of "
+        + "; ".join(f"{k} {'+'.join(str(n) for n in v)}" for k, v in parts.items())
+        + " elements."
+        if parts
+        else ""
+    )
     return (
         "**Controller tick (NumPy → NumPy)**\n\n"
         + markdown_table(["tick", "median µs", "p10 µs", "p90 µs", "p99 µs", "min–max µs"], rows)
@@ -62,7 +70,7 @@ def _tick(t: dict) -> str:
         f"(quasi-static {s['hydro']} plant, letter {s['letter']}), asynchronous dispatch "
         f"{'on' if s['async_dispatch'] else 'off'}; compile {fmt(t['compile_s']['exact']['value'])}"
         f" s (exact), {fmt(t['compile_s']['proxsuite']['value'])} s (proxsuite); errors "
-        f"{t['errors']['exact']} / {t['errors']['proxsuite']}.\n"
+        f"{t['errors']['exact']} / {t['errors']['proxsuite']}.{parts}\n"
     )
 
 

@@ -72,6 +72,8 @@ def worker(ticks: int, frames: int) -> dict:
         tick = make_tick(rig.controller, references=shared.track.refs, backend=backend)
         time_ticks(tick)  # a warm-up pass: allocations, caches
         res[backend] = M.stats(time_ticks(tick), 1e6, "us")
+        if backend == "exact":
+            res["setup"]["part_sizes"] = {k: list(v) for k, v in tick.part_sizes.items()}
         res["compile_s"][backend] = M.value(tick.compile_s, "s")
         res["errors"][backend] = int(tick.errors)
 

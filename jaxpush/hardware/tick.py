@@ -582,6 +582,17 @@ class ControllerTick:
         self._last_xa, self._last_xu, self._last_t = np.zeros(2), np.zeros(2), 0.0
 
     @property
+    def part_sizes(self) -> dict[str, tuple[int, ...]]:
+        """Elements per part of each argument of the exact step (``params``, ``carry``,
+        ``input``): the step runs its kernels in sequence when every part, times the item
+        size, is at most :data:`SEQUENTIAL_BUFFER_BYTES` (and no intermediate is larger)."""
+        return {
+            "params": self._params.part_sizes,
+            "carry": self._carry.part_sizes,
+            "input": self._input.part_sizes,
+        }
+
+    @property
     def state(self):
         """The controller state after the last tick (host NumPy leaves)."""
         return self._carry.unpack(_host(self._cvec)).state

@@ -10,7 +10,7 @@ import math
 
 import pytest
 
-from jaxpush import bench, cli
+from jaxpush import bench, cli, hardware
 from jaxpush import config as C
 from jaxpush.bench.targets import lookup
 
@@ -92,6 +92,11 @@ def test_tick(run):
         assert t[backend]["n"] == SIZES.ticks and t[backend]["unit"] == "us"
         assert t["errors"][backend] == 0
     assert t["dispatch_floor"]["n"] == SIZES.ticks
+    # the exact step's arguments, each part small enough for XLA's sequential execution
+    parts = t["setup"]["part_sizes"]
+    assert set(parts) == {"params", "carry", "input"}
+    assert all(0 < n * 4 <= hardware.SEQUENTIAL_BUFFER_BYTES for v in parts.values() for n in v)
+    assert "The exact step's arguments in parts of params " in bench.table(m)
 
 
 def test_throughput(run):

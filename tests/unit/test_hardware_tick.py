@@ -287,11 +287,12 @@ def test_tick_buffers_are_small_enough_to_run_in_sequence(tick32):
     though the parameters (204 float32) and the carry (162) as one vector each would not."""
     limit = hardware.SEQUENTIAL_BUFFER_BYTES
     item = np.dtype(tick32.dtype).itemsize
-    for lay in (tick32._params, tick32._carry, tick32._input):
-        assert max(lay.part_sizes) * item <= limit, lay.part_sizes
-    assert tick32._params.size * item > limit and tick32._carry.size * item > limit
+    sizes = tick32.part_sizes
+    assert sizes == {"params": (128, 76), "carry": (128, 31), "input": (10,)}
+    assert all(max(p) * item <= limit for p in sizes.values())
+    assert sum(sizes["params"]) * item > limit and sum(sizes["carry"]) * item > limit
     # u and the diagnostics share the one part the host reads back per tick
-    assert len(tick32._report_parts) == 1 and len(tick32._carry.part_sizes) == 2
+    assert len(tick32._report_parts) == 1
 
 
 _SEQUENTIAL_PROBE = """
