@@ -49,9 +49,12 @@ def _tick(t: dict) -> str:
     rows = []
     for key, label in (
         ("exact", "make_tick, exact QP"),
+        ("exact_one_vector", "make_tick, exact QP, one vector per argument"),
         ("proxsuite", "make_tick, proxsuite QP"),
         ("dispatch_floor", "trivial executable (dispatch floor)"),
     ):
+        if key not in t:  # runs before the one-vector comparison
+            continue
         f = t[key]
         rows.append([label] + [fmt(f[k]) for k in ("median", "p10", "p90", "p99")] + [_range(f)])
     s = t["setup"]
@@ -59,7 +62,8 @@ def _tick(t: dict) -> str:
     parts = (
         " The exact step's arguments in parts of "
         + "; ".join(f"{k} {'+'.join(str(n) for n in v)}" for k, v in parts.items())
-        + " elements."
+        + ' elements ("one vector per argument": the same step without parts; the two'
+        " alternate pass by pass)."
         if parts
         else ""
     )

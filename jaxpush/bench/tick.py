@@ -1,7 +1,9 @@
 """Section ``tick``: the controller tick from NumPy in to NumPy out, as the rig calls it.
 
 The tick is :func:`jaxpush.hardware.tick.make_tick` (AOT-compiled, warmed up) on the exact
-QP and on the proxsuite QP, side by side in one worker process with asynchronous dispatch
+QP, on the exact QP with one vector per argument (``part_bytes=None``: what the parts gain;
+their passes alternate with the default's) and on the proxsuite QP, side by side in one
+worker process with asynchronous dispatch
 off, as ``make_tick`` recommends (the step runs on the calling thread): the worker is
 started with ``JAX_CPU_ENABLE_ASYNC_DISPATCH=false`` and sets
 ``jax_cpu_enable_async_dispatch = False`` before any JAX work (jax 0.10 does not read the
@@ -15,6 +17,8 @@ a device array and a NumPy array in, NumPy out), the least any tick can cost.
 Figures: latency stats (µs) of each backend and of the floor; the compile times (s).
 """
 
+import functools
+
 import numpy as np
 
 import jaxpush.bench.machine as M
@@ -25,7 +29,17 @@ __all__ = ["ENV", "run", "worker"]
 
 # What the worker's environment adds (make_tick's recommendation).
 ENV = {"JAX_CPU_ENABLE_ASYNC_DISPATCH": "false"}
-BACKENDS = ("exact", "proxsuite")
+# name -> make_tick arguments; "exact_one_vector" is the exact step with one vector per
+# argument (no parts): what cutting the arguments into parts gains, in the same run
+VARIANTS = {
+    "exact": {"backend": "exact"},
+    "exact_one_vector": {"backend": "exact", "part_bytes": None},
+    "proxsuite": {"backend": "proxsuite"},
+}
+
+
+def _frame(tick, t_obs, x_a, x_u, valid, i: int):
+    return tick(t_obs[i], x_a[i], x_u[i], valid[i])
 
 
 def worker(ticks: int, frames: int) -> dict:
@@ -46,14 +60,18 @@ def worker(ticks: int, frames: int) -> dict:
     valid = rec.obs.valid[0].astype(bool)
     T = len(t_obs)
 
-    def time_ticks(tick) -> np.ndarray:
-        out, done = [], 0
+    def time_ticks(*tks) -> list[np.ndarray]:
+        """Seconds per tick of each of ``tks``, their passes over the frames alternating
+        (so a machine that drifts during the section shifts them alike)."""
+        out, done = [[] for _ in tks], 0
         while done < ticks:
-            tick.reset()
             m = min(T, ticks - done)
-            out.append(M.time_calls(lambda i: tick(t_obs[i], x_a[i], x_u[i], valid[i]), m))
+            for tick, o in zip(tks, out, strict=True):
+                tick.reset()
+                call = functools.partial(_frame, tick, t_obs, x_a, x_u, valid)
+                o.append(M.time_calls(call, m))
             done += m
-        return np.concatenate(out)
+        return [np.concatenate(o) for o in out]
 
     res: dict = {
         "setup": {
@@ -68,14 +86,18 @@ def worker(ticks: int, frames: int) -> dict:
         "compile_s": {},
         "errors": {},
     }
-    for backend in BACKENDS:
-        tick = make_tick(rig.controller, references=shared.track.refs, backend=backend)
-        time_ticks(tick)  # a warm-up pass: allocations, caches
-        res[backend] = M.stats(time_ticks(tick), 1e6, "us")
-        if backend == "exact":
-            res["setup"]["part_sizes"] = {k: list(v) for k, v in tick.part_sizes.items()}
-        res["compile_s"][backend] = M.value(tick.compile_s, "s")
-        res["errors"][backend] = int(tick.errors)
+    tks = {
+        n: make_tick(rig.controller, references=shared.track.refs, **kw)
+        for n, kw in VARIANTS.items()
+    }
+    res["setup"]["part_sizes"] = {k: list(v) for k, v in tks["exact"].part_sizes.items()}
+    for group in (("exact", "exact_one_vector"), ("proxsuite",)):
+        time_ticks(*(tks[n] for n in group))  # a warm-up pass: allocations, caches
+        for n, t in zip(group, time_ticks(*(tks[n] for n in group)), strict=True):
+            res[n] = M.stats(t, 1e6, "us")
+    for n, tick in tks.items():
+        res["compile_s"][n] = M.value(tick.compile_s, "s")
+        res["errors"][n] = int(tick.errors)
 
     floor = (
         compiling.jit(lambda c, x: c + x)

@@ -323,6 +323,7 @@ class ControllerTick:
         eps_abs: float = 1e-9,
         warmup: bool = True,
         info: Sequence[str] | None = None,
+        part_bytes: int | None = SEQUENTIAL_BUFFER_BYTES,
     ):
         if backend not in ("exact", "proxsuite"):
             raise ValueError(f"backend: expected 'exact' or 'proxsuite', got {backend!r}")
@@ -343,7 +344,9 @@ class ControllerTick:
         self.set_references(references, dt=dt, t0=t0)
 
         dtype_ = self.dtype
-        part = SEQUENTIAL_BUFFER_BYTES // np.dtype(dtype_).itemsize
+        if part_bytes is not None and not (isinstance(part_bytes, int) and part_bytes > 0):
+            raise ValueError(f"part_bytes: expected a positive int or None, got {part_bytes!r}")
+        part = None if part_bytes is None else max(1, part_bytes // np.dtype(dtype_).itemsize)
         self._params = Layout(arrays, part)
         self._input = Layout(TickInput.spec(dtype_), part)
         state_s = jtu.tree_map(_spec_of, state0)
@@ -610,6 +613,7 @@ def make_tick(
     n_sides: int = 64,
     warmup: bool = True,
     info: Sequence[str] | None = None,
+    part_bytes: int | None = SEQUENTIAL_BUFFER_BYTES,
 ) -> ControllerTick:
     """A :class:`ControllerTick` (AOT-compiled, warmed up) for the real-time loop.
 
@@ -628,6 +632,9 @@ def make_tick(
         backend all eleven cost 15 of its 109 fused kernels (a 16-neuron adaptive QP),
         the six scalars ``("s", "active", "constraint", "feasible", "valid", "adapted")``
         cost 5.
+      part_bytes: the most bytes of one part of an argument (module docstring); None: one
+        vector per argument (the benchmark's comparison; same results, slower above 512
+        bytes).
 
     Latency: a tick costs one executable call (exact) — the floor of an XLA CPU dispatch —
     plus a few µs of NumPy. Call ``jax.config.update("jax_cpu_enable_async_dispatch",
@@ -647,4 +654,5 @@ def make_tick(
         n_sides=n_sides,
         warmup=warmup,
         info=info,
+        part_bytes=part_bytes,
     )

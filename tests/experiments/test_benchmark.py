@@ -88,7 +88,7 @@ def test_tick(run):
     _, m = run
     t = m["tick"]
     assert t["setup"]["async_dispatch"] is False
-    for backend in ("exact", "proxsuite"):
+    for backend in ("exact", "exact_one_vector", "proxsuite"):
         assert t[backend]["n"] == SIZES.ticks and t[backend]["unit"] == "us"
         assert t["errors"][backend] == 0
     assert t["dispatch_floor"]["n"] == SIZES.ticks
@@ -97,6 +97,7 @@ def test_tick(run):
     assert set(parts) == {"params", "carry", "input"}
     assert all(0 < n * 4 <= hardware.SEQUENTIAL_BUFFER_BYTES for v in parts.values() for n in v)
     assert "The exact step's arguments in parts of params " in bench.table(m)
+    assert "| make_tick, exact QP, one vector per argument |" in bench.table(m)
 
 
 def test_throughput(run):
