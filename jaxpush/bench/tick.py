@@ -3,14 +3,13 @@
 The tick is :func:`jaxpush.hardware.tick.make_tick` (AOT-compiled, warmed up) on the exact
 QP, on the exact QP with one vector per argument (``part_bytes=None``: what the parts gain;
 their passes alternate with the default's) and on the proxsuite QP, side by side in one
-worker process with asynchronous dispatch
-off, as ``make_tick`` recommends (the step runs on the calling thread): the worker is
-started with ``JAX_CPU_ENABLE_ASYNC_DISPATCH=false`` and sets
-``jax_cpu_enable_async_dispatch = False`` before any JAX work (jax 0.10 does not read the
-variable); ``setup.async_dispatch`` records the setting the run had. The observations are
-the frames of one closed-loop run of the same controller on the quasi-static lubricated
-plant (the letter "C"), replayed with ``tick.reset()`` between passes until ``ticks`` ticks
-are timed; a first pass warms up.
+worker process with asynchronous dispatch off, as ``make_tick`` recommends (the step runs
+on the calling thread): the worker is started with ``JAX_CPU_ENABLE_ASYNC_DISPATCH=false``
+and sets ``jax_cpu_enable_async_dispatch = False`` before any JAX work (jax 0.10 does not
+read the variable); ``setup.async_dispatch`` records the setting the run had. The
+observations are the frames of one closed-loop run of the same controller on the
+quasi-static lubricated plant (the letter "C"), replayed with ``tick.reset()`` between
+passes until ``ticks`` ticks are timed; a first pass warms up.
 Beside them, the dispatch floor: a trivial AOT-compiled executable (one add on 40 floats,
 a device array and a NumPy array in, NumPy out), the least any tick can cost.
 
