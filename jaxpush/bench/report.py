@@ -59,11 +59,15 @@ def _tick(t: dict) -> str:
         rows.append([label] + [fmt(f[k]) for k in ("median", "p10", "p90", "p99")] + [_range(f)])
     s = t["setup"]
     parts = s.get("part_sizes")  # absent in runs before the tick's arguments came in parts
+    one_vector = (
+        ' ("one vector per argument": the same step without parts; the two alternate pass by pass)'
+        if "exact_one_vector" in t
+        else ""
+    )
     parts = (
         " The exact step's arguments in parts of "
         + "; ".join(f"{k} {'+'.join(str(n) for n in v)}" for k, v in parts.items())
-        + ' elements ("one vector per argument": the same step without parts; the two'
-        " alternate pass by pass)."
+        + f" elements{one_vector}."
         if parts
         else ""
     )
