@@ -13,6 +13,8 @@ as the experiment builds them. The compile events of fits on several threads ove
 
 Figures (s): ``cold`` — the first run of the grid in this process, compilation included;
 ``compile`` — the part of it JAX's compile events report (tracing, lowering, XLA);
+``cold_cpu`` — the CPU seconds of this process (every thread) during the cold run: over
+``cold``, the cores it kept busy;
 ``warm`` — the same grid again; and the Adam steps per second of the warm run.
 """
 
@@ -94,7 +96,9 @@ def run(sizes) -> dict:
     jax.monitoring.register_event_duration_secs_listener(listen)
     try:
         counted: list[int] = []
+        cpu0 = M.cpu_seconds()
         cold = M.timed(lambda: counted.append(grid()))
+        cold_cpu = M.cpu_seconds() - cpu0
     finally:
         jax.monitoring.unregister_event_duration_listener(listen)
     warm = M.timed(grid)
@@ -113,6 +117,7 @@ def run(sizes) -> dict:
         },
         "cold": M.value(cold, "s"),
         "compile": M.value(sum(events.values()), "s"),
+        "cold_cpu": M.value(cold_cpu, "s"),
         "warm": M.value(warm, "s"),
         "adam_steps_per_s": M.value(fits * cfg.steps / warm, "steps/s"),
     }

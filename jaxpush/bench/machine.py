@@ -120,6 +120,19 @@ def timed(fn: Callable[[], object]) -> float:
     return time.perf_counter() - t0
 
 
+def cpu_seconds(children: bool = False) -> float:
+    """CPU seconds (user + system, every thread) this process has used so far, or with
+    ``children`` its children that have ended and been waited for; NaN where the platform
+    does not count them (no ``resource`` module). The difference over a timed run divided by
+    its wall time is the number of cores it kept busy."""
+    try:
+        import resource
+    except ImportError:  # Windows
+        return float("nan")
+    u = resource.getrusage(resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF)
+    return u.ru_utime + u.ru_stime
+
+
 def time_calls(fn: Callable[[int], object], n: int) -> np.ndarray:
     """Seconds of each of ``n`` calls ``fn(i)``."""
     out = np.empty(n)

@@ -7,7 +7,10 @@ compiled programs and, in its ``jaxpush-programs`` subfolder, the traced program
 ``jaxpush.program_cache`` (``cache_entries`` and ``stored_programs`` count them). Each
 figure is the wall time of the whole command (interpreter start, imports, collection,
 fitting, tracking, report and figure); the run's own ``wall_time_s`` (``metrics.json``) is
-recorded beside it. The config is the repository's ``configs/icra.toml``; without it (an
+recorded beside it, and the CPU seconds the command used (user + system, all its threads):
+CPU over wall is the number of cores it kept busy (XLA's compiler runs on several threads, so
+a cold run that keeps both cores of a 2-core machine busy is bound by the work of compiling,
+not by waiting). The config is the repository's ``configs/icra.toml``; without it (an
 installed package without the repository) the section is skipped.
 """
 
@@ -41,13 +44,14 @@ def _once(out: Path, cache: Path) -> dict:
         str(out),
         "--no-progress",
     ]
-    t0 = time.perf_counter()
+    cpu0, t0 = M.cpu_seconds(children=True), time.perf_counter()
     done = subprocess.run(cmd, env=env, capture_output=True, text=True)
     wall = time.perf_counter() - t0
+    cpu = M.cpu_seconds(children=True) - cpu0
     if done.returncode != 0:
         raise RuntimeError(f"main job failed (exit {done.returncode}):\n{done.stderr[-4000:]}")
     inner = io.read_json(out / "metrics.json")["wall_time_s"]
-    return {"wall": M.value(wall, "s"), "in_process": M.value(inner, "s")}
+    return {"wall": M.value(wall, "s"), "in_process": M.value(inner, "s"), "cpu": M.value(cpu, "s")}
 
 
 def run(sizes) -> dict:

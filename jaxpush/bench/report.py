@@ -9,6 +9,8 @@ be checked against its ``bench.json``); :func:`compare_table` renders the ratios
 ``"compare"`` entry.
 """
 
+import math
+
 from jaxpush.report import fmt, markdown_table
 
 __all__ = ["compare_table", "table"]
@@ -122,6 +124,12 @@ def _throughput(th: dict) -> str:
     )
 
 
+def _cpu(cpu: dict, wall: dict) -> str:
+    """CPU seconds and, in brackets, the cores they kept busy over ``wall``."""
+    c, w = cpu["value"], wall["value"]
+    return f"{fmt(c)} ({c / w:.2f})" if w > 0 and math.isfinite(c) else fmt(c)
+
+
 def _fit(f: dict) -> str:
     s = f["setup"]
     rows = [
@@ -129,6 +137,8 @@ def _fit(f: dict) -> str:
         ["of which compile events", fmt(f["compile"]["value"])],
         ["warm (the same grid again)", fmt(f["warm"]["value"])],
     ]
+    if "cold_cpu" in f:  # a bench.json from before CPU time was recorded has none
+        rows.insert(2, ["CPU of the cold run (cores busy)", _cpu(f["cold_cpu"], f["cold"])])
     return (
         "**Fitting: the Table I grid**\n\n"
         + markdown_table(["grid", "seconds"], rows)
@@ -180,16 +190,17 @@ def _scaling(sc: dict) -> str:
 def _main_job(j: dict) -> str:
     if j["skipped"]:
         return f"**The main job**\n\nSkipped (no `{j['config']}`).\n"
+    runs = (("cold (empty compilation cache)", "cold"), ("warm (the cache it left)", "warm"))
+    cpu = all("cpu" in j[k] for _, k in runs)  # not in a bench.json from before it was recorded
     rows = [
         [label, fmt(j[k]["wall"]["value"]), fmt(j[k]["in_process"]["value"])]
-        for label, k in (
-            ("cold (empty compilation cache)", "cold"),
-            ("warm (the cache it left)", "warm"),
-        )
+        + ([_cpu(j[k]["cpu"], j[k]["wall"])] if cpu else [])
+        for label, k in runs
     ]
+    head = ["run", "command s", "in-process s (`wall_time_s`)"]
     return (
         f"**The main job: `jaxpush run {j['config']}`**\n\n"
-        + markdown_table(["run", "command s", "in-process s (`wall_time_s`)"], rows)
+        + markdown_table(head + (["CPU s (cores busy)"] if cpu else []), rows)
         + f"\nEach run a fresh interpreter; the cold run left {j['cache_entries']} "
         + (
             f"compiled and {j['stored_programs']} traced programs (`jaxpush.program_cache`).\n"

@@ -135,6 +135,8 @@ def test_fit_and_memory(run):
     g = m["fit"]["setup"]
     assert g["fits"] == 2 * len(SIZES.fit_neurons) * SIZES.fit_seeds
     assert g["steps"] == SIZES.fit_steps and g["table1_grid"] is False
+    # the CPU of the cold grid: at most every core busy for its whole wall time
+    assert 0 < m["fit"]["cold_cpu"]["value"] <= (g["workers"] + 0.5) * m["fit"]["cold"]["value"]
     runs = m["memory"]["runs"]
     assert sorted(runs) == sorted(
         f"{r}_b{b}" for r in ("metrics", "full") for b in SIZES.memory_batches

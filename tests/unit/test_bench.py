@@ -106,3 +106,24 @@ def test_main_job_targets_apply_only_when_it_ran():
     assert t["main_job_warm_s"]["measured"] == 12.0 and t["main_job_warm_s"]["met"]
     assert bench.BenchSizes.quick().main_job == 0 and bench.BenchSizes().main_job == 1
     assert "main_job.warm.wall" in bench.figures(m)
+
+
+def test_cpu_seconds_render_with_the_cores_they_kept_busy():
+    m = _metrics()
+    m["fit"].update(compile=M.value(4.0, "s"), warm=M.value(2.0, "s"), cold_cpu=M.value(9.0, "s"))
+    m["fit"]["setup"].update(activations=["a"], neurons=[8], seeds=1, fits=1, steps=1, rows=1)
+    m["fit"]["setup"]["batch"] = "auto (cpu)"
+    m["fit"]["adam_steps_per_s"] = M.value(1.0, "steps/s")
+    runs = {
+        k: {"wall": M.value(w, "s"), "in_process": M.value(w - 5, "s"), "cpu": M.value(c, "s")}
+        for k, w, c in (("cold", 40.0, 74.0), ("warm", 12.0, 13.5))
+    }
+    m["main_job"] = {"skipped": False, "config": "configs/icra.toml", **runs, "cache_entries": 3}
+    from jaxpush.bench import report
+
+    text = report._fit(m["fit"]) + report._main_job(m["main_job"])  # the two sections
+    assert "| CPU of the cold run (cores busy) | 9 (1.80) |" in text
+    assert "| run | command s | in-process s (`wall_time_s`) | CPU s (cores busy) |" in text
+    assert "| cold (empty compilation cache) | 40 | 35 | 74 (1.85) |" in text
+    assert "| warm (the cache it left) | 12 | 7 | 13.5 (1.12) |" in text
+    assert M.cpu_seconds() > 0 and M.cpu_seconds(children=True) >= 0
