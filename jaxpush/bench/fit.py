@@ -19,6 +19,7 @@ Figures (s): ``cold`` — the first run of the grid in this process, compilation
 """
 
 import dataclasses
+import math
 
 import numpy as np
 
@@ -117,10 +118,9 @@ def run(sizes) -> dict:
         },
         "cold": M.value(cold, "s"),
         "compile": M.value(sum(events.values()), "s"),
-        "cold_cpu": M.value(cold_cpu, "s"),
         "warm": M.value(warm, "s"),
         "adam_steps_per_s": M.value(fits * cfg.steps / warm, "steps/s"),
-    }
+    } | ({"cold_cpu": M.value(cold_cpu, "s")} if math.isfinite(cold_cpu) else {})
 
 
 def _is_table1(sizes, cfg) -> bool:

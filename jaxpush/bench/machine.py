@@ -123,7 +123,8 @@ def timed(fn: Callable[[], object]) -> float:
 def cpu_seconds(children: bool = False) -> float:
     """CPU seconds (user + system, every thread) this process has used so far, or with
     ``children`` its children that have ended and been waited for; NaN where the platform
-    does not count them (no ``resource`` module). The difference over a timed run divided by
+    does not count them (no ``resource`` module: the sections then record no CPU figure).
+    The difference over a timed run divided by
     its wall time is the number of cores it kept busy."""
     try:
         import resource

@@ -14,6 +14,7 @@ not by waiting). The config is the repository's ``configs/icra.toml``; without i
 installed package without the repository) the section is skipped.
 """
 
+import math
 import os
 import subprocess
 import sys
@@ -51,7 +52,8 @@ def _once(out: Path, cache: Path) -> dict:
     if done.returncode != 0:
         raise RuntimeError(f"main job failed (exit {done.returncode}):\n{done.stderr[-4000:]}")
     inner = io.read_json(out / "metrics.json")["wall_time_s"]
-    return {"wall": M.value(wall, "s"), "in_process": M.value(inner, "s"), "cpu": M.value(cpu, "s")}
+    out = {"wall": M.value(wall, "s"), "in_process": M.value(inner, "s")}
+    return out | ({"cpu": M.value(cpu, "s")} if math.isfinite(cpu) else {})
 
 
 def run(sizes) -> dict:
