@@ -52,8 +52,8 @@ def _once(out: Path, cache: Path) -> dict:
     if done.returncode != 0:
         raise RuntimeError(f"main job failed (exit {done.returncode}):\n{done.stderr[-4000:]}")
     inner = io.read_json(out / "metrics.json")["wall_time_s"]
-    out = {"wall": M.value(wall, "s"), "in_process": M.value(inner, "s")}
-    return out | ({"cpu": M.value(cpu, "s")} if math.isfinite(cpu) else {})
+    figures = {"wall": M.value(wall, "s"), "in_process": M.value(inner, "s")}
+    return figures | ({"cpu": M.value(cpu, "s")} if math.isfinite(cpu) else {})
 
 
 def run(sizes) -> dict:

@@ -1,5 +1,5 @@
 """The benchmark's pure parts on hand-made figures: statistics, figures, comparison, targets
-and the sizes' config round trip. Nothing is timed here (the run itself:
+and the sizes' config round trip, the report's CPU columns. Nothing is timed here (the run itself:
 tests/experiments/test_benchmark.py)."""
 
 import math
@@ -9,6 +9,7 @@ import pytest
 from jaxpush import bench
 from jaxpush import config as C
 from jaxpush.bench import machine as M
+from jaxpush.bench import report
 
 
 def test_stats_rate_value():
@@ -119,8 +120,6 @@ def test_cpu_seconds_render_with_the_cores_they_kept_busy():
         for k, w, c in (("cold", 40.0, 74.0), ("warm", 12.0, 13.5))
     }
     m["main_job"] = {"skipped": False, "config": "configs/icra.toml", **runs, "cache_entries": 3}
-    from jaxpush.bench import report
-
     text = report._fit(m["fit"]) + report._main_job(m["main_job"])  # the two sections
     assert "| CPU of the cold run (cores busy) | 9 (1.80) |" in text
     assert "| run | command s | in-process s (`wall_time_s`) | CPU s (cores busy) |" in text
