@@ -9,8 +9,6 @@ be checked against its ``bench.json``); :func:`compare_table` renders the ratios
 ``"compare"`` entry.
 """
 
-import math
-
 from jaxpush.report import fmt, markdown_table
 
 __all__ = ["compare_table", "table"]
@@ -60,7 +58,7 @@ def _tick(t: dict) -> str:
         f = t[key]
         rows.append([label] + [fmt(f[k]) for k in ("median", "p10", "p90", "p99")] + [_range(f)])
     s = t["setup"]
-    parts = s.get("part_sizes")  # absent in runs before the tick's arguments came in parts
+    sizes = s.get("part_sizes")  # absent in runs before the tick's arguments came in parts
     one_vector = (
         ' ("one vector per argument": the same step without parts; the two alternate pass by pass)'
         if "exact_one_vector" in t
@@ -68,9 +66,9 @@ def _tick(t: dict) -> str:
     )
     parts = (
         " The exact step's arguments in parts of "
-        + "; ".join(f"{k} {'+'.join(str(n) for n in v)}" for k, v in parts.items())
+        + "; ".join(f"{k} {'+'.join(str(n) for n in v)}" for k, v in sizes.items())
         + f" elements{one_vector}."
-        if parts
+        if sizes
         else ""
     )
     return (
@@ -127,7 +125,7 @@ def _throughput(th: dict) -> str:
 def _cpu(cpu: dict, wall: dict) -> str:
     """CPU seconds and, in brackets, the cores they kept busy over ``wall``."""
     c, w = cpu["value"], wall["value"]
-    return f"{fmt(c)} ({c / w:.2f})" if w > 0 and math.isfinite(c) else fmt(c)
+    return f"{fmt(c)} ({c / w:.2f})" if w > 0 else fmt(c)
 
 
 def _fit(f: dict) -> str:
