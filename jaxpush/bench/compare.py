@@ -4,10 +4,15 @@ A figure is a dict with a ``"unit"`` inside one of the :data:`SECTIONS` (``machi
 helpers :func:`~jaxpush.bench.machine.stats`, :func:`~jaxpush.bench.machine.rate`,
 :func:`~jaxpush.bench.machine.value`); its statistics are its other numeric entries but
 the sample counts ``n`` and ``repeats``. A comparison takes each figure's headline
-statistics (:data:`HEADLINE`: median, p99, value) present in both runs at the same path.
+statistics (:data:`HEADLINE`: median, p99, value) present in both runs at the same path,
+and names the fields in which the two runs' machines differ
+(:func:`jaxpush.host.machine_differences`): a ratio across machines measures the machine as
+much as the code.
 """
 
 import math
+
+from jaxpush import host
 
 __all__ = ["COUNTS", "HEADLINE", "SECTIONS", "compare_runs", "figures", "statistics"]
 
@@ -44,8 +49,9 @@ def statistics(fig: dict) -> dict[str, float]:
 
 
 def compare_runs(new: dict, old: dict) -> dict:
-    """{"against": the old run's commit and quick flag, "ratios": {path.stat: {old, new,
-    ratio, unit}}} for every headline statistic both runs have (old > 0, both finite)."""
+    """{"against": the old run's commit and quick flag, "machine_differs": the machine
+    fields that differ (empty on the same machine), "ratios": {path.stat: {old, new, ratio,
+    unit}}} for every headline statistic both runs have (old > 0, both finite)."""
     fn, fo = figures(new), figures(old)
     ratios = {}
     for path, f in fn.items():
@@ -60,5 +66,6 @@ def compare_runs(new: dict, old: dict) -> dict:
             ratios[f"{path}.{k}"] = {"old": b, "new": a, "ratio": a / b, "unit": f["unit"]}
     return {
         "against": {"commit": old.get("commit", "unknown"), "quick": old.get("quick")},
+        "machine_differs": host.machine_differences(new.get("machine", {}), old.get("machine", {})),
         "ratios": ratios,
     }

@@ -19,7 +19,6 @@ memory, forced host devices) run ``python -m jaxpush.bench.worker KIND ARGS`` th
 
 import json
 import os
-import platform
 import subprocess
 import sys
 import time
@@ -27,7 +26,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from jaxpush import io
+from jaxpush import host
 
 __all__ = [
     "Section",
@@ -47,38 +46,10 @@ def load_avg() -> list[float]:
     return [float(x) for x in os.getloadavg()]
 
 
-def _cpu_model() -> str:
-    try:
-        model = io.read_key_values("/proc/cpuinfo").get("model name")
-    except OSError:
-        model = None
-    return model or platform.processor() or platform.machine() or "unknown"
-
-
-def _memory_gib() -> float:
-    try:
-        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30
-    except (ValueError, OSError):
-        return float("nan")
-
-
 def machine_info() -> dict:
-    """CPU model, cores, memory (GiB), Python, jax and jaxlib versions, backend, devices."""
-    import jax
-    import jaxlib
-
-    return {
-        "cpu_model": _cpu_model(),
-        "cores": os.cpu_count(),
-        "memory_gib": _memory_gib(),
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "jax": jax.__version__,
-        "jaxlib": getattr(jaxlib, "__version__", "unknown"),
-        "backend": jax.default_backend(),
-        "devices": [str(d) for d in jax.devices()],
-        "xla_flags": os.environ.get("XLA_FLAGS", ""),
-    }
+    """The machine record (:func:`jaxpush.host.describe`): CPU model and vector flags, cores,
+    memory, versions, backend, devices, ``XLA_FLAGS``."""
+    return host.describe()
 
 
 def stats(samples, scale: float = 1.0, unit: str = "us") -> dict:

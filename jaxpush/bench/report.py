@@ -31,7 +31,9 @@ def _load(s: dict) -> str:
 def _machine(m: dict) -> str:
     mc = m["machine"]
     return (
-        f"Machine: {mc['cpu_model']}, {mc['cores']} cores, {fmt(mc['memory_gib'])} GiB, "
+        f"Machine: {mc['cpu_model']}"
+        + (f" ({' '.join(mc['vector_flags'])})" if mc.get("vector_flags") else "")
+        + f", {mc['cores']} cores, {fmt(mc['memory_gib'])} GiB, "
         f"Python {mc['python']}, jax {mc['jax']} ({mc['backend']}, "
         f"{len(mc['devices'])} device(s)). Load average (1 min) {fmt(m['load_avg']['start'][0])}"
         f" at the start, {fmt(m['load_avg']['end'][0])} at the end; {fmt(m['seconds'])} s in all"
@@ -241,8 +243,16 @@ def compare_table(comparison: dict) -> str:
         [path, _unit(r["unit"]), fmt(r["old"]), fmt(r["new"]), fmt(r["ratio"])]
         for path, r in comparison["ratios"].items()
     ]
+    differs = comparison.get("machine_differs") or []
+    warn = (
+        f"The two runs' machines differ in {', '.join(differs)}: these ratios measure the"
+        " machine as well as the code.\n\n"
+        if differs
+        else ""
+    )
     return (
         f"**Compared with commit `{a['commit']}`**\n\n"
+        + warn
         + markdown_table(["figure", "unit", "old", "new", "new / old"], rows)
         + "\nFor µs and s lower is better; for rates and × higher is better.\n"
     )

@@ -19,7 +19,7 @@ import tomllib
 from pathlib import Path
 
 from jaxpush import config as C
-from jaxpush import io
+from jaxpush import host, io
 from jaxpush.config import ConfigError
 
 __all__ = [
@@ -85,6 +85,7 @@ def run_experiment(module, cfg, out_dir: str | Path, progress: bool = True, forc
         metrics = dict(module.run(cfg, stage, progress=progress))
         metrics.setdefault("wall_time_s", time.perf_counter() - t0)
         metrics["commit"] = io.git_commit()
+        metrics["host"] = host.describe()  # results differ in their bits across CPUs
         metrics["config"] = C.to_dict(cfg)
         metrics = io.jsonable(metrics)  # what metrics.json holds, exactly
         io.write_text(stage / "config.toml", C.dumps(cfg))

@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxpush import config as C
-from jaxpush import control, io, pipeline, plots, trajectories
+from jaxpush import control, host, io, pipeline, plots, trajectories
 from jaxpush import episode as ep
 from jaxpush import sweep as S
 from jaxpush.commands.run import load_experiment
@@ -250,6 +250,7 @@ def run_sweep(
         "wall_time_s": time.perf_counter() - t_start,
     }
     result["commit"] = commit
+    result["host"] = host.describe()
     io.write_json(out / "sweep.json", result)
     io.write_text(out / "table.md", _table(result, axes))
     _figure(result, axes, out / "sweep.png")

@@ -56,6 +56,7 @@ def test_sections_machine_and_load(run):
     assert m["sections"] == SECTIONS
     mc = m["machine"]
     assert mc["cpu_model"] and mc["jax"] and mc["devices"] and mc["backend"]
+    assert isinstance(mc["vector_flags"], list)  # what a comparison across machines checks
     _finite_positive(mc["cores"], "machine.cores")
     _finite_positive(mc["memory_gib"], "machine.memory_gib")
     for where in [m, *(m[s] for s in SECTIONS)]:

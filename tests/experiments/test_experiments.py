@@ -49,6 +49,7 @@ def test_icra_tiny(tmp_path):
         assert 0 <= entry["completion"] <= 1
         assert entry["learned_over_oracle"] > 0
     assert len(m["commit"]) >= 7 and m["config"]["experiment"]["name"] == "icra"
+    assert m["host"]["cpu_model"] and isinstance(m["host"]["vector_flags"], list)
     assert {"e_u_test", "e_r_test", "e_u_test_std"} <= set(m["model"])
     assert (out / "icra.png").stat().st_size > 1000
 

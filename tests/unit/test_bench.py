@@ -69,6 +69,21 @@ def test_comparison_ratios_are_new_over_old_and_skip_what_one_run_lacks():
     assert "Compared with" in bench.compare_table(bench.compare_runs(new, old))
 
 
+def test_a_comparison_names_what_differs_between_the_machines():
+    old, new = _metrics(), _metrics()
+    machine = {"cpu_model": "AMD EPYC", "vector_flags": ["avx", "avx2"], "cores": 2}
+    old["machine"] = dict(machine)
+    new["machine"] = machine | {"vector_flags": ["avx", "avx2", "avx512f"]}
+    c = bench.compare_runs(new, old)
+    assert "vector_flags" in c["machine_differs"] and "cpu_model" not in c["machine_differs"]
+    assert "machines differ in" in bench.compare_table(c)
+    same = bench.compare_runs(old, old)
+    assert same["machine_differs"] == []
+    assert "machines differ" not in bench.compare_table(same)
+    del old["machine"]["vector_flags"]  # an older record cannot show the same CPU
+    assert "vector_flags" in bench.compare_runs(new, old)["machine_differs"]
+
+
 def test_targets_apply_only_to_what_was_measured():
     t = bench.evaluate(_metrics())
     assert set(t) == {x.name for x in bench.TARGETS}

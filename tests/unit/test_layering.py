@@ -42,6 +42,7 @@ LAYERS = {
     "jaxpush.trajectories": 3,
     "jaxpush.fit": 3,
     "jaxpush.io": 3,
+    "jaxpush.host": 3.5,  # the machine record of every result (reads /proc through io)
     "jaxpush.control": 3,
     "jaxpush.sim.rollout": 3,
     # A package takes its layer L; its modules are ordered inside [L, L + 1), and

@@ -355,6 +355,7 @@ def test_cli_resume_skips_learning_and_chunks(cli_run):
     assert second["points_resumed"] == 4 and second["chunks_run"] == first["chunks_run"]
     # points stored by another commit of the code are recomputed, not resumed
     assert other["points_resumed"] == 0 and other["commit"] == "0" * 40
+    assert other["host"]["cpu_model"] and "vector_flags" in other["host"]
     assert second["compiles"] == first["compiles"]  # the shared runner compiled nothing new
     assert [p["per_seed"] for p in second["points"]] == [p["per_seed"] for p in first["points"]]
     assert len(calls) - 2 == 1  # the first run learned once; the resumed run not at all
