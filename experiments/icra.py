@@ -16,13 +16,12 @@ the mean time errors.
 """
 
 import dataclasses
-import functools
 from pathlib import Path
 
 import numpy as np
 
 from jaxpush import config as C
-from jaxpush import oracle, pipeline, plots, threads, trajectories
+from jaxpush import oracle, pipeline, plots, trajectories
 from jaxpush.config import ConfigError
 from jaxpush.progress import progress_bar
 from jaxpush.report import TRACKING_COLUMNS, fmt_pm, markdown_table, mean_std, tracking_cells
@@ -46,8 +45,11 @@ class IcraSection:
     # keep every k-th period of the trajectories for plots
     record_every: int = C.spec(5, ge=1, le=1000)
     oracle: bool = True  # also track with the plant's own gains (adaptation off)
-    # RBF neurons of the oracle's least-squares fit of the truth (a dense solve of that size)
-    oracle_neurons: int = C.spec(64, ge=2, le=512, reason="a dense least-squares solve")
+    # RBF neurons of the oracle's least-squares fit of the truth (a dense solve of that size);
+    # as many as the learned model's: the oracle's episodes are then lanes of the learned
+    # controller's program (pipeline.track_sets). 32 multi-quadrics fit each gain of the
+    # lubricated default to 3.5 % of its largest value, 64 to 1.1 % (tests/unit/test_oracle.py)
+    oracle_neurons: int = C.spec(32, ge=2, le=512, reason="a dense least-squares solve")
 
     def __post_init__(self):
         C.check(self, "icra")
@@ -113,15 +115,14 @@ def run(cfg: Config, out_dir: Path, progress: bool = True) -> dict:
         for L in ic.letters
     ]
     letters, panels = {}, {}
-    # all letters in one program (learned), one more for the oracle, side by side
-    calls = [
-        functools.partial(pipeline.track_many, rig, c, trajs, la, learned.x_r_avg_um, seeds, every)
-        for c, every in [(ctrl, ic.record_every)] + ([(oracle_ctrl, 0)] if ic.oracle else [])
-    ]
-    with progress_bar(len(calls), "track letters", disable=not progress) as bar:
-        results, *rest = threads.side_by_side(calls)
-        oracles = rest[0] if ic.oracle else None
-        bar.update(len(calls))
+    # every letter, learned and oracle, in one program (one compile) where the shapes agree
+    sets = [ctrl] + ([oracle_ctrl] if ic.oracle else [])
+    with progress_bar(1, "track letters", disable=not progress) as bar:
+        results, *rest = pipeline.track_sets(
+            rig, sets, trajs, la, learned.x_r_avg_um, seeds, ic.record_every
+        )
+        bar.update(1)
+    oracles = rest[0] if ic.oracle else None
     for i, (L, res) in enumerate(zip(ic.letters, results, strict=True)):
         entry = pipeline.summarize(res.metrics)
         if ic.oracle:

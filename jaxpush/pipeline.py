@@ -13,6 +13,7 @@ source of the body radii: the learned models take it from ``[plant]``.
 """
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 from typing import Literal, NamedTuple
 
@@ -22,7 +23,7 @@ import jax.random as jr
 import numpy as np
 
 from jaxpush import config as C
-from jaxpush import control, data, fit, model, trajectories, tree
+from jaxpush import control, data, fit, model, threads, trajectories, tree
 from jaxpush import episode as ep
 from jaxpush.config import ConfigError
 from jaxpush.control import ControlConfig
@@ -55,6 +56,8 @@ __all__ = [
     "setup",
     "summarize",
     "track",
+    "track_many",
+    "track_sets",
 ]
 
 
@@ -442,6 +445,59 @@ def track_many(
             )
         )
     return results
+
+
+def _program_signature(ctrls: control.AbstractController):
+    """What fixes the compiled tracking program of a stacked controller set: its tree
+    structure (static fields included) and the shapes and dtypes of its leaves."""
+    leaves, treedef = jax.tree_util.tree_flatten(ctrls)
+    return treedef, tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in leaves)
+
+
+def _lanes(r: TrackResult, lanes: slice) -> TrackResult:
+    cut = lambda x: None if x is None else x[lanes]  # noqa: E731
+    return r._replace(
+        metrics=jax.tree_util.tree_map(cut, r.metrics), x_u=cut(r.x_u), x_a=cut(r.x_a), s=cut(r.s)
+    )
+
+
+def track_sets(
+    rig: Setup,
+    ctrl_sets: Sequence[control.AbstractController],
+    trajs: Sequence[trajectories.Trajectory],
+    lookahead_steps: int,
+    standoffs_um,
+    seeds: Sequence[int],
+    record_every: int = 1,
+) -> list[list[TrackResult]]:
+    """:func:`track_many` of several controller sets (each stacked over ``seeds``: a learned
+    controller and the oracle, say) on the same trajectories, standoffs and seeds, paired:
+    seed i of every set gets the same noise. Sets of one structure and shapes (the same
+    controller class and neuron count) are lanes of one program, one compile for all of
+    them; sets of other shapes run in programs of their own, side by side. Returns, per set,
+    its list of :class:`TrackResult` per trajectory."""
+    n = len(seeds)
+    groups: dict = {}
+    for i, c in enumerate(ctrl_sets):
+        groups.setdefault(_program_signature(c), []).append(i)
+
+    def run(members):
+        got = track_many(
+            rig,
+            tree.concatenate([ctrl_sets[i] for i in members]),
+            trajs,
+            lookahead_steps,
+            list(standoffs_um) * len(members),
+            list(seeds) * len(members),
+            record_every,
+        )
+        blocks = [slice(j * n, (j + 1) * n) for j in range(len(members))]
+        return {i: [_lanes(r, b) for r in got] for i, b in zip(members, blocks, strict=True)}
+
+    out: dict = {}
+    for part in threads.side_by_side([functools.partial(run, m) for m in groups.values()]):
+        out.update(part)
+    return [out[i] for i in range(len(ctrl_sets))]
 
 
 def summarize(per_seed) -> dict[str, float | list]:

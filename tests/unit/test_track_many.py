@@ -73,3 +73,31 @@ def test_a_diverged_state_scores_nan_not_zero():
     m = ep.metrics_from_positions(trk, x_u - np.array([12.0, 0.0]), x_u, 10.0)
     m = jax.tree_util.tree_map(np.asarray, m)
     assert np.isnan(m.mean_time_error_um) and np.isnan(m.final_error_um)
+
+
+@pytest.mark.slow  # two closed-loop programs
+def test_sets_of_one_shape_share_a_program_and_stay_paired(setup, monkeypatch):
+    rig, ctrl, trajs, la = setup
+    other = pipeline.controllers(
+        pipeline.ControlConfig(),
+        [oracle.planted_model(rig.params, 8)] * len(SEEDS),
+        [STANDOFF_UM] * len(SEEDS),
+        latency_frames=1,
+    )
+    calls = []
+    track_many = pipeline.track_many
+
+    def spy(rig, ctrls, *args):
+        calls.append(len(args[3]))  # the seeds of the call: its lanes per trajectory
+        return track_many(rig, ctrls, *args)
+
+    monkeypatch.setattr(pipeline, "track_many", spy)
+    short = [trajectories.circle(25.0, SPEED, 0.1, turns=0.03)]
+    a, b, c = pipeline.track_sets(rig, [ctrl, other, ctrl], short, la, [STANDOFF_UM] * 2, SEEDS, 5)
+    assert sorted(calls) == [2, 4]  # ctrl twice in one program, the 8-neuron set alone
+    # the same controller and the same noise per seed: the two copies are the same episodes
+    for name, x, y in zip(a[0].metrics._fields, a[0].metrics, c[0].metrics, strict=True):
+        np.testing.assert_array_equal(x, y, err_msg=name)
+    np.testing.assert_array_equal(a[0].x_u, c[0].x_u)
+    assert a[0].x_u.shape[0] == len(SEEDS) and b[0].x_u.shape == a[0].x_u.shape
+    assert not np.array_equal(a[0].x_u, b[0].x_u)  # the other model steered otherwise
