@@ -81,16 +81,18 @@ class Config(pipeline.LearnAndTrack):
             )
             for L in ic.letters
         ]
-        pipeline.check_tracking_memory(  # the letters run together, padded to the longest
+        # the letters run together, padded to the longest, the oracle's as more lanes
+        pipeline.check_tracking_memory(
             self,
             (
                 "experiment.seeds",
                 "icra.letters",
+                "icra.oracle",
                 "icra.height_um / icra.speed_um_s",
                 "camera.frame_rate_hz",
             ),
             max(sizes, key=lambda z: z.periods),
-            self.experiment.seeds * len(ic.letters),
+            self.experiment.seeds * len(ic.letters) * (2 if ic.oracle else 1),
             ic.record_every,
         )
 
