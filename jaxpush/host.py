@@ -4,9 +4,10 @@ XLA compiles every program for the CPU it finds. The vector width it may use (AV
 float32 lanes or AVX-512's 16) sets the order in which its loops sum, so one commit, config
 and seed give other bits on another CPU, and a closed loop carries a last-bit difference
 into a different trajectory (README, *Results*: the main job's fits differed between an
-AVX2 and an AVX-512 machine even with XLA's code held to AVX2, the closed loops did not). :func:`describe` is the record every ``metrics.json`` and
-``bench.json`` keeps, so that two results can be told apart by machine before they are
-compared; ``jaxpush bench --compare`` names the fields in which two runs' machines differ.
+AVX2 and an AVX-512 machine even with XLA's code held to AVX2, the closed loops did not).
+:func:`describe` is the record every ``metrics.json`` and ``bench.json`` keeps, so that two
+results can be told apart by machine before they are compared; ``jaxpush bench --compare``
+names the fields in which two runs' machines differ.
 
 Only the standard library and jax; nothing here starts a backend except :func:`describe`.
 """
