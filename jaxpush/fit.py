@@ -433,9 +433,7 @@ def _static(cfg: FitConfig) -> _Static:
 
 
 def _group_key(model: AbstractModel, cfg: FitConfig):
-    leaves, treedef = jtu.tree_flatten(model)
-    shapes = tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in leaves)
-    return (treedef, shapes, _static(cfg), cfg.train_features)
+    return (*tree.signature(model), _static(cfg), cfg.train_features)
 
 
 def _problem(train: Dataset, test: Dataset | None, n_train=None, n_test=None) -> _Problem:

@@ -447,13 +447,6 @@ def track_many(
     return results
 
 
-def _program_signature(ctrls: control.AbstractController):
-    """What fixes the compiled tracking program of a stacked controller set: its tree
-    structure (static fields included) and the shapes and dtypes of its leaves."""
-    leaves, treedef = jax.tree_util.tree_flatten(ctrls)
-    return treedef, tuple((np.shape(x), str(jnp.asarray(x).dtype)) for x in leaves)
-
-
 def _lanes(r: TrackResult, lanes: slice) -> TrackResult:
     cut = lambda x: None if x is None else x[lanes]  # noqa: E731
     return r._replace(
@@ -479,7 +472,7 @@ def track_sets(
     n = len(seeds)
     groups: dict = {}
     for i, c in enumerate(ctrl_sets):
-        groups.setdefault(_program_signature(c), []).append(i)
+        groups.setdefault(tree.signature(c), []).append(i)
 
     def run(members):
         got = track_many(

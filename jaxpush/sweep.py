@@ -73,7 +73,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
-from jaxpush import compiling, io
+from jaxpush import compiling, io, tree
 from jaxpush import config as C
 from jaxpush.config import ConfigError
 from jaxpush.episode import TrackingEpisode as Episode
@@ -350,7 +350,7 @@ class Runner:
         for j, b in enumerate(batched):
             if not b and not all(_leaf_equal(f[j], flat[0][j]) for f in flat[1:]):
                 raise ValueError("layout: a leaf marked shared differs between episodes")
-        shapes = tuple((np.shape(x), np.asarray(x).dtype.str) for x in flat[0])
+        _, shapes = tree.signature(eps[0])
         prog = self._program(plant, treedef, batched, shapes, size)
         flat += [flat[-1]] * (size - n)
         b_leaves = [

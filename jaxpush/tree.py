@@ -12,7 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["concatenate", "stack", "to_device", "unstack"]
+__all__ = ["concatenate", "signature", "stack", "to_device", "unstack"]
 
 
 def to_device(x, dtype=None) -> jax.Array:
@@ -26,6 +26,15 @@ def to_device(x, dtype=None) -> jax.Array:
     if isinstance(x, jax.Array):
         return jnp.asarray(x, dtype)
     return jax.device_put(np.asarray(x, dtype))
+
+
+def signature(tree):
+    """(tree structure, ((shape, dtype), …) per leaf): what fixes a program compiled for
+    ``tree``, static fields included (they are part of the structure). The dtypes are the
+    ones jax would give the leaves (``jnp.result_type``), read without moving or converting
+    any leaf."""
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    return treedef, tuple((tuple(np.shape(x)), str(jnp.result_type(x))) for x in leaves)
 
 
 def stack(trees):

@@ -1,4 +1,5 @@
-"""The host a benchmark runs on, and the timing helpers every section shares.
+"""The timing helpers every benchmark section shares (the machine record itself is
+:func:`jaxpush.host.describe`).
 
 Figures. Every measured figure of ``bench.json`` is a dict with a ``"unit"`` key (µs, s,
 MiB, a rate per second, or ×), whose other numeric entries are the figure's statistics:
@@ -26,12 +27,9 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from jaxpush import host
-
 __all__ = [
     "Section",
     "load_avg",
-    "machine_info",
     "rate",
     "run_worker",
     "stats",
@@ -44,12 +42,6 @@ __all__ = [
 def load_avg() -> list[float]:
     """The 1, 5 and 15 minute load averages."""
     return [float(x) for x in os.getloadavg()]
-
-
-def machine_info() -> dict:
-    """The machine record (:func:`jaxpush.host.describe`): CPU model and vector flags, cores,
-    memory, versions, backend, devices, ``XLA_FLAGS``."""
-    return host.describe()
 
 
 def stats(samples, scale: float = 1.0, unit: str = "us") -> dict:

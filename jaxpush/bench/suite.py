@@ -4,6 +4,7 @@ import dataclasses
 import time
 
 import jaxpush.bench.machine as M
+from jaxpush import host
 from jaxpush.bench.fit import run as run_fit
 from jaxpush.bench.main_job import run as run_main_job
 from jaxpush.bench.memory import run as run_memory
@@ -45,7 +46,7 @@ def run(sizes: BenchSizes, quick: bool = False, progress: bool = True) -> dict:
         "quick": bool(quick),
         "sizes": dataclasses.asdict(sizes),
         "load_avg": {"start": M.load_avg()},
-        "machine": M.machine_info(),
+        "machine": host.describe(),
         "sections": list(sections),
         "compilation_cache": "off",
     }
