@@ -29,9 +29,10 @@ from jaxpush.bench.compare import HEADLINE, compare_runs, figures, statistics
 from jaxpush.bench.report import compare_table, table
 from jaxpush.bench.sizes import BenchSizes
 from jaxpush.bench.suite import SCHEMA, run
-from jaxpush.bench.targets import TARGETS, evaluate
+from jaxpush.bench.targets import MIN_QUIET_PASSES, TARGETS, evaluate
 
 __all__ = [
+    "MIN_QUIET_PASSES",
     "SCHEMA",
     "TARGETS",
     "BenchSizes",

@@ -48,6 +48,7 @@ def _machine(m: dict) -> str:
 
 
 def _tick(t: dict) -> str:
+    quiet = t.get("quiet")  # absent in runs before the floor gauged the machine per pass
     rows = []
     for key, label in (
         ("exact", "make_tick, exact QP"),
@@ -58,11 +59,16 @@ def _tick(t: dict) -> str:
         if key not in t:  # runs before the one-vector comparison
             continue
         f = t[key]
-        rows.append([label] + [fmt(f[k]) for k in ("median", "p10", "p90", "p99")] + [_range(f)])
+        row = [label] + [fmt(f[k]) for k in ("median", "p10", "p90", "p99")] + [_range(f)]
+        if quiet is not None:
+            q, p = quiet[key], quiet["passes"][key]
+            row += [fmt(q["median"]), fmt(q["p99"])] if q else ["–", "–"]
+            row.append(f"{p['quiet']}/{p['total']}")
+        rows.append(row)
     s = t["setup"]
     sizes = s.get("part_sizes")  # absent in runs before the tick's arguments came in parts
     one_vector = (
-        ' ("one vector per argument": the same step without parts; the two alternate pass by pass)'
+        ' ("one vector per argument": the same step without parts, timed in the same rotation)'
         if "exact_one_vector" in t
         else ""
     )
@@ -73,14 +79,25 @@ def _tick(t: dict) -> str:
         if sizes
         else ""
     )
+    head = ["tick", "median µs", "p10 µs", "p90 µs", "p99 µs", "min–max µs"]
+    passes = ""
+    if quiet is not None:
+        head += ["quiet: median µs", "quiet: p99 µs", "quiet passes"]
+        passes = (
+            f" Timed in passes of {s['pass_ticks']} ticks, the backends in turn, with"
+            f" {s['floor_calls']} floor calls before and after each; *quiet*: the passes whose"
+            f" floor passes on both sides were within {fmt(quiet['factor'])}× of the fastest"
+            " floor pass (the floor's own row: its quiet passes), so a phase in which the"
+            " machine ran slower is seen and set apart."
+        )
     return (
         "**Controller tick (NumPy → NumPy)**\n\n"
-        + markdown_table(["tick", "median µs", "p10 µs", "p90 µs", "p99 µs", "min–max µs"], rows)
+        + markdown_table(head, rows)
         + f"\n{t['exact']['n']} ticks per backend over {s['frames']} frames of a closed loop "
         f"(quasi-static {s['hydro']} plant, letter {s['letter']}), asynchronous dispatch "
         f"{'on' if s['async_dispatch'] else 'off'}; compile {fmt(t['compile_s']['exact']['value'])}"
         f" s (exact), {fmt(t['compile_s']['proxsuite']['value'])} s (proxsuite); errors "
-        f"{t['errors']['exact']} / {t['errors']['proxsuite']}.{parts}\n"
+        f"{t['errors']['exact']} / {t['errors']['proxsuite']}.{parts}{passes}\n"
     )
 
 

@@ -9,7 +9,7 @@ measures smaller sizes, so there ``applies`` is false and ``met`` is false. Othe
 
 from typing import NamedTuple
 
-__all__ = ["TARGETS", "Target", "evaluate", "lookup"]
+__all__ = ["MIN_QUIET_PASSES", "TARGETS", "Target", "evaluate", "lookup"]
 
 
 class Target(NamedTuple):
@@ -21,8 +21,10 @@ class Target(NamedTuple):
 
 
 TARGETS = (
-    Target("tick_median_us", 50.0, "<=", "us", "exact-QP tick (NumPy → NumPy), median"),
-    Target("tick_p99_us", 200.0, "<=", "us", "exact-QP tick (NumPy → NumPy), p99"),
+    Target(
+        "tick_median_us", 50.0, "<=", "us", "exact-QP tick (NumPy → NumPy), median, quiet passes"
+    ),
+    Target("tick_p99_us", 200.0, "<=", "us", "exact-QP tick (NumPy → NumPy), p99, quiet passes"),
     Target(
         "quasi_static_batched_steps_per_s",
         5e6,
@@ -50,6 +52,9 @@ TARGETS = (
 )
 
 LARGE_BATCH = 4096
+# The tick goals read the ticks of the passes the dispatch floor measured as quiet
+# (jaxpush.bench.tick); they apply when at least this many of the exact tick's passes were.
+MIN_QUIET_PASSES = 5
 
 
 def lookup(metrics: dict, path: str):
@@ -69,15 +74,25 @@ def _best(rows: dict, stat: str, min_batch: int = 0) -> tuple[str, bool]:
     return f"{key}.{stat}.median", bool(big)
 
 
-def _where(metrics: dict) -> dict[str, tuple[str, bool]]:
+def _tick(metrics: dict, stat: str) -> tuple[str, bool]:
+    """(path, applies) of the exact tick's ``stat`` over the quiet passes; a run from before
+    the quiet passes were recorded reads the statistic over all ticks."""
+    quiet = metrics["tick"].get("quiet")
+    if quiet is None:
+        return f"tick.exact.{stat}", True
+    enough = quiet["passes"]["exact"]["quiet"] >= MIN_QUIET_PASSES
+    return (f"tick.quiet.exact.{stat}" if quiet["exact"] else None), enough
+
+
+def _where(metrics: dict) -> dict[str, tuple[str | None, bool]]:
     """Per target: (figure path, applies)."""
     qs = metrics["throughput"]["lubricated"]["quasi_static"]
     full = metrics["throughput"]["lubricated"]["full"]
     qs_path, qs_big = _best(qs["batched"], "episode_steps_per_s", LARGE_BATCH)
     full_path, _ = _best(full["batched"], "substeps_per_s")
     out = {
-        "tick_median_us": ("tick.exact.median", True),
-        "tick_p99_us": ("tick.exact.p99", True),
+        "tick_median_us": _tick(metrics, "median"),
+        "tick_p99_us": _tick(metrics, "p99"),
         "quasi_static_batched_steps_per_s": (
             "throughput.lubricated.quasi_static.batched." + qs_path,
             qs_big,

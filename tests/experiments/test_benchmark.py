@@ -12,6 +12,7 @@ import pytest
 
 from jaxpush import bench, cli, hardware
 from jaxpush import config as C
+from jaxpush.bench import tick
 from jaxpush.bench.targets import lookup
 
 # several worker processes, each importing jax and compiling; one xdist worker takes the whole
@@ -92,7 +93,26 @@ def test_tick(run):
     for backend in ("exact", "exact_one_vector", "proxsuite"):
         assert t[backend]["n"] == SIZES.ticks and t[backend]["unit"] == "us"
         assert t["errors"][backend] == 0
-    assert t["dispatch_floor"]["n"] == SIZES.ticks
+    # the floor before the first pass and after each backend's pass of every round
+    rounds = math.ceil(SIZES.ticks / tick.PASS_TICKS)
+    assert t["dispatch_floor"]["n"] == tick.FLOOR_CALLS * (1 + 3 * rounds)
+    floor_med = t["pass_medians_us"]["dispatch_floor"]
+    assert len(floor_med) == 1 + 3 * rounds
+    quiet = t["quiet"]
+    assert quiet["factor"] == tick.QUIET_FACTOR
+    mask = tick.quiet_passes(floor_med).reshape(rounds, 3)
+    sizes = [min(tick.PASS_TICKS, SIZES.ticks - r * tick.PASS_TICKS) for r in range(rounds)]
+    for j, backend in enumerate(("exact", "exact_one_vector", "proxsuite")):
+        assert len(t["pass_medians_us"][backend]) == rounds
+        assert quiet["passes"][backend] == {"quiet": int(mask[:, j].sum()), "total": rounds}
+        n_quiet = sum(n for n, ok in zip(sizes, mask[:, j], strict=True) if ok)
+        q = quiet[backend]
+        assert (q is None) == (n_quiet == 0)
+        if q is not None:
+            assert q["n"] == n_quiet and q["min"] >= t[backend]["min"]
+    fast = [f <= tick.QUIET_FACTOR * min(floor_med) for f in floor_med]
+    assert quiet["passes"]["dispatch_floor"] == {"quiet": sum(fast), "total": len(floor_med)}
+    assert quiet["dispatch_floor"]["n"] == tick.FLOOR_CALLS * sum(fast) >= tick.FLOOR_CALLS
     # the exact step's arguments, each part small enough for XLA's sequential execution
     parts = t["setup"]["part_sizes"]
     assert set(parts) == {"params", "carry", "input"}

@@ -141,3 +141,74 @@ def test_cpu_seconds_render_with_the_cores_they_kept_busy():
     assert "| cold (empty compilation cache) | 40 | 35 | 74 (1.85) |" in text
     assert "| warm (the cache it left) | 12 | 7 | 13.5 (1.12) |" in text
     assert M.cpu_seconds() > 0 and M.cpu_seconds(children=True) >= 0
+
+
+def test_quiet_passes_are_those_between_two_fast_floor_passes():
+    from jaxpush.bench.tick import QUIET_FACTOR, quiet_passes
+
+    q = 9.0 * QUIET_FACTOR
+    assert quiet_passes([9.0, 9.2, 16.0, 9.1, q, q * 1.01]).tolist() == [
+        True,
+        False,  # a slow floor pass after it
+        False,  # a slow floor pass before it
+        True,  # at the factor: still quiet
+        False,
+    ]
+    assert quiet_passes([20.0, 20.0]).tolist() == [True]  # relative to the run's fastest
+    for bad in ([9.0], [9.0, math.nan], [9.0, 0.0], [[9.0, 9.0]]):
+        with pytest.raises(ValueError, match="floor_medians_us"):
+            quiet_passes(bad)
+
+
+def _with_quiet(m: dict, quiet_passes: int, median: float, p99: float) -> dict:
+    lat = {"unit": "us", "median": median, "p10": 1.0, "p90": 1.0, "p99": p99, "n": 1}
+    m["tick"]["quiet"] = {
+        "factor": 1.2,
+        "passes": {"exact": {"quiet": quiet_passes, "total": 30}},
+        "exact": {**lat, "min": 1.0, "max": 1.0} if quiet_passes else None,
+    }
+    return m
+
+
+def test_tick_targets_read_the_quiet_passes_when_there_are_enough():
+    # slow over all ticks, fast in the quiet passes: the goal reads the quiet ones
+    t = bench.evaluate(_with_quiet(_metrics(tick=(60.0, 250.0)), 20, 38.0, 120.0))
+    for name, v in (("tick_median_us", 38.0), ("tick_p99_us", 120.0)):
+        assert t[name]["figure"].startswith("tick.quiet.exact.")
+        assert t[name]["measured"] == v and t[name]["applies"] and t[name]["met"]
+    # the other way round: fast over all ticks never meets a goal the quiet passes miss
+    t = bench.evaluate(_with_quiet(_metrics(tick=(40.0, 150.0)), 20, 55.0, 210.0))
+    assert not t["tick_median_us"]["met"] and not t["tick_p99_us"]["met"]
+    # too few quiet passes: the run did not measure a quiet machine
+    few = bench.MIN_QUIET_PASSES - 1
+    t = bench.evaluate(_with_quiet(_metrics(), few, 38.0, 120.0))
+    assert t["tick_median_us"]["measured"] == 38.0 and not t["tick_median_us"]["applies"]
+    assert not t["tick_median_us"]["met"]
+    t = bench.evaluate(_with_quiet(_metrics(), 0, 38.0, 120.0))
+    assert t["tick_median_us"]["figure"] is None and t["tick_median_us"]["measured"] is None
+    assert not t["tick_median_us"]["met"]
+
+
+def test_the_tick_table_shows_the_quiet_passes_beside_all_ticks():
+    lat = {"unit": "us", "median": 60.0, "p10": 36.0, "p90": 90.0, "p99": 170.0}
+    lat |= {"min": 34.0, "max": 900.0, "n": 12000}
+    t = {
+        "setup": {"frames": 100, "hydro": "lubricated", "letter": "C", "async_dispatch": False},
+        "compile_s": {"exact": M.value(1.0, "s"), "proxsuite": M.value(1.0, "s")},
+        "errors": {"exact": 0, "proxsuite": 0},
+        "exact": lat,
+        "proxsuite": lat,
+    }
+    old = report._tick(t)  # a run from before the quiet passes
+    assert "quiet" not in old and "| make_tick, exact QP | 60 | 36 | 90 | 170 | 34–900 |" in old
+    t["setup"] |= {"pass_ticks": 400, "floor_calls": 100}
+    t["quiet"] = {
+        "factor": 1.2,
+        "passes": {"exact": {"quiet": 22, "total": 30}, "proxsuite": {"quiet": 0, "total": 30}},
+        "exact": lat | {"median": 38.0, "p99": 120.0},
+        "proxsuite": None,
+    }
+    new = report._tick(t)
+    assert "| make_tick, exact QP | 60 | 36 | 90 | 170 | 34–900 | 38 | 120 | 22/30 |" in new
+    assert "| make_tick, proxsuite QP | 60 | 36 | 90 | 170 | 34–900 | – | – | 0/30 |" in new
+    assert "within 1.2× of the fastest floor pass" in new
