@@ -14,12 +14,14 @@ The dispatch floor, a trivial AOT-compiled executable (one add on 40 floats, a d
 and a NumPy array in, NumPy out), is the least any tick can cost, and it is the section's
 gauge of the machine: the ticks are timed in passes of :data:`PASS_TICKS`, the backends in
 turn, with a pass of :data:`FLOOR_CALLS` floor calls before and after each. On a shared
-virtual machine the same executable runs ≈ 2× slower for seconds at a time (measured here:
-the exact tick's pass medians 36 µs and 60–94 µs within one process, at one core's CPU,
-the floor's 9 µs and 13–17 µs in the passes beside them), which the load average does not
-see. A tick pass is *quiet* when the floor passes on both sides of it are within
-:data:`QUIET_FACTOR` of the section's fastest floor pass (:func:`quiet_passes`); ``quiet``
-holds the statistics of the ticks of the quiet passes, beside those of all ticks.
+virtual machine the same executable runs 1.2–2× slower for seconds to minutes at a time
+(measured here: the exact tick's pass medians 36 µs, ≈ 46 µs and 60–94 µs within one
+process at one core's CPU, the floor's 9, ≈ 11 and 13–23 µs in the passes beside them),
+which the load average does not see. A tick pass is *quiet* when the floor passes on both
+sides of it are within :data:`QUIET_FACTOR` of the section's fastest floor pass
+(:func:`quiet_passes`); ``quiet`` holds the statistics of the ticks of the quiet passes,
+beside those of all ticks. The criterion is relative to the run's fastest floor pass, so a
+run spent wholly in a slower phase shows it only in the floor's own figures.
 
 Figures: latency stats (µs) of each backend and of the floor; the compile times (s).
 """
@@ -89,13 +91,16 @@ class _Replay:
     def __init__(self, tick, frames: Frames):
         self.tick, self.frames, self.next = tick, frames, 0
 
+    def restart(self) -> None:
+        self.tick.reset()
+        self.next = 0
+
     def timed(self, n: int) -> np.ndarray:
         """Seconds of each of the next ``n`` ticks."""
         out, done, T = [], 0, len(self.frames.t)
         while done < n:
             if self.next == T:
-                self.tick.reset()
-                self.next = 0
+                self.restart()
             m = min(n - done, T - self.next)
             out.append(
                 M.time_calls(functools.partial(_frame, self.tick, self.frames, self.next), m)
@@ -160,8 +165,7 @@ def worker(ticks: int, frames: int) -> dict:
     replays = {n: _Replay(tick, obs) for n, tick in tks.items()}
     for rp in replays.values():  # a warm-up pass over every frame: allocations, caches
         rp.timed(T)
-        rp.tick.reset()
-        rp.next = 0
+        rp.restart()
     floor_pass()
     floors, passes = [floor_pass()], {n: [] for n in tks}
     for r in range(math.ceil(ticks / PASS_TICKS)):
