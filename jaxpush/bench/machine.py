@@ -11,7 +11,9 @@ MiB, a rate per second, or ×), whose other numeric entries are the figure's sta
 
 ``n`` and ``repeats`` count samples, they are not figures. Load averages (1, 5, 15 min) are
 recorded at the start and end of every section: on a shared machine they inflate every
-figure.
+figure. So is the median of :data:`GAUGE_CALLS` calls of :func:`dispatch_floor`, the least a
+call into a compiled program costs: on a shared virtual machine it rose 1.2–2× for seconds
+to minutes at a load average near 1, and every figure with it.
 
 Workers. Sections that need a fresh interpreter (the tick with synchronous dispatch, peak
 memory, forced host devices) run ``python -m jaxpush.bench.worker KIND ARGS`` through
@@ -28,7 +30,10 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 __all__ = [
+    "GAUGE_CALLS",
     "Section",
+    "dispatch_floor",
+    "gauge_us",
     "load_avg",
     "rate",
     "run_worker",
@@ -37,6 +42,29 @@ __all__ = [
     "timed",
     "value",
 ]
+
+
+GAUGE_CALLS = 500  # calls of the floor per gauge reading (≈ 5 ms)
+
+
+def dispatch_floor() -> Callable[[], np.ndarray]:
+    """A trivial AOT-compiled executable, called with no arguments: one add on 40 float32,
+    a device array and a NumPy array in, NumPy out. The least any call into a compiled
+    program costs, and the benchmark's gauge of the machine's speed."""
+    import jax.numpy as jnp
+
+    from jaxpush import compiling
+
+    c, x = jnp.zeros(40, jnp.float32), np.zeros(40, np.float32)
+    exe = compiling.jit(lambda c, x: c + x).lower(c, x).compile()
+    return lambda: np.asarray(exe(c, x))
+
+
+def gauge_us(floor: Callable[[], object], calls: int = GAUGE_CALLS) -> float:
+    """Median µs of ``calls`` calls of ``floor`` (after one untimed call, which wakes the
+    thread after a pause)."""
+    floor()
+    return float(np.median(time_calls(lambda i: floor(), calls))) * 1e6
 
 
 def load_avg() -> list[float]:
@@ -109,21 +137,35 @@ def time_calls(fn: Callable[[int], object], n: int) -> np.ndarray:
 
 
 class Section:
-    """``with Section() as s: ...`` records the load average at the start and the end and
-    the wall time; :meth:`record` is what a section's JSON carries."""
+    """``with Section(floor) as s: ...`` records the load average at the start and the end,
+    the wall time and, given a :func:`dispatch_floor`, its :func:`gauge_us` reading at the
+    start and the end; :meth:`record` is what a section's JSON carries."""
+
+    def __init__(self, floor: Callable[[], object] | None = None):
+        self.floor = floor
+
+    def _gauge(self) -> float | None:
+        return None if self.floor is None else gauge_us(self.floor)
 
     def __enter__(self):
-        self.start = load_avg()
+        self.start, self.gauge_start = load_avg(), self._gauge()
         self._t0 = time.perf_counter()
         return self
 
     def __exit__(self, *exc):
         self.seconds = time.perf_counter() - self._t0
-        self.end = load_avg()
+        self.end, self.gauge_end = load_avg(), self._gauge()
         return False
 
     def record(self) -> dict:
-        return {"load_avg": {"start": self.start, "end": self.end}, "seconds": self.seconds}
+        out = {"load_avg": {"start": self.start, "end": self.end}, "seconds": self.seconds}
+        if self.floor is not None:
+            out["floor_us"] = {
+                "start": self.gauge_start,
+                "end": self.gauge_end,
+                "calls": GAUGE_CALLS,
+            }
+        return out
 
 
 def run_worker(

@@ -247,10 +247,24 @@ def _targets(targets: dict) -> str:
 
 
 def _loads(m: dict) -> str:
-    rows = [[s, _load(m[s]), fmt(m[s]["seconds"])] for s in m["sections"]]
-    return "**Load per section**\n\n" + markdown_table(
-        ["section", "load average (1 min), start → end", "seconds"], rows
+    gauged = all("floor_us" in m[s] for s in m["sections"])  # absent in earlier runs
+    rows = []
+    for s in m["sections"]:
+        row = [s, _load(m[s])]
+        if gauged:
+            g = m[s]["floor_us"]
+            row.append(f"{fmt(g['start'])} → {fmt(g['end'])}")
+        rows.append(row + [fmt(m[s]["seconds"])])
+    head = ["section", "load average (1 min), start → end"]
+    head += ["dispatch floor µs, start → end"] if gauged else []
+    note = (
+        f"\nThe dispatch floor: the median of {m[m['sections'][0]]['floor_us']['calls']} calls"
+        " of a trivial compiled executable in the benchmark's own process, the gauge of the"
+        " machine's speed (docs/benchmark.md).\n"
+        if gauged
+        else ""
     )
+    return "**Load per section**\n\n" + markdown_table(head + ["seconds"], rows) + note
 
 
 def compare_table(comparison: dict) -> str:

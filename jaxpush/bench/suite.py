@@ -62,6 +62,7 @@ def run(sizes: BenchSizes, quick: bool = False, progress: bool = True) -> dict:
     store = program_cache.store()
     program_cache.use_store(None)
     try:
+        floor = M.dispatch_floor()
         with progress_bar(len(sections), "bench", disable=not progress, unit="section") as bar:
             for name, fn in sections.items():
                 bar.set_postfix_str(name)
@@ -69,7 +70,7 @@ def run(sizes: BenchSizes, quick: bool = False, progress: bool = True) -> dict:
                 def part(label, name=name):
                     bar.set_postfix_str(f"{name}: {label}")
 
-                with M.Section() as s:
+                with M.Section(floor) as s:
                     res = fn(sizes, part) if name == "throughput" else fn(sizes)
                 out[name] = {**s.record(), **res}
                 bar.update()

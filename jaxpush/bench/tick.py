@@ -35,7 +35,6 @@ import numpy as np
 
 import jaxpush.bench.machine as M
 import jaxpush.bench.rig as R
-from jaxpush import compiling
 
 __all__ = ["ENV", "FLOOR_CALLS", "PASS_TICKS", "QUIET_FACTOR", "quiet_passes", "run", "worker"]
 
@@ -115,7 +114,6 @@ def worker(ticks: int, frames: int) -> dict:
     import jax
 
     jax.config.update("jax_cpu_enable_async_dispatch", False)  # before the first computation
-    import jax.numpy as jnp
 
     from jaxpush.hardware.tick import make_tick
 
@@ -151,16 +149,11 @@ def worker(ticks: int, frames: int) -> dict:
         for n, kw in VARIANTS.items()
     }
     res["setup"]["part_sizes"] = {k: list(v) for k, v in tks["exact"].part_sizes.items()}
-    floor = (
-        compiling.jit(lambda c, x: c + x)
-        .lower(jnp.zeros(40, jnp.float32), np.zeros(40, np.float32))
-        .compile()
-    )
-    c, x = jnp.zeros(40, jnp.float32), np.zeros(40, np.float32)
+    floor = M.dispatch_floor()
 
     def floor_pass() -> np.ndarray:
-        np.asarray(floor(c, x))  # untimed: the first call after the pause wakes the thread
-        return M.time_calls(lambda i: np.asarray(floor(c, x)), FLOOR_CALLS)
+        floor()  # untimed: the first call after the pause wakes the thread
+        return M.time_calls(lambda i: floor(), FLOOR_CALLS)
 
     replays = {n: _Replay(tick, obs) for n, tick in tks.items()}
     for rp in replays.values():  # a warm-up pass over every frame: allocations, caches

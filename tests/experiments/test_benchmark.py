@@ -66,6 +66,11 @@ def test_sections_machine_and_load(run):
         assert all(math.isfinite(x) and x >= 0 for x in load["start"] + load["end"])
     for s in SECTIONS:
         _finite_positive(m[s]["seconds"], f"{s}.seconds")
+        g = m[s]["floor_us"]  # the gauge of the machine around the section
+        assert g["calls"] == bench.machine.GAUGE_CALLS
+        _finite_positive(g["start"], f"{s}.floor_us.start")
+        _finite_positive(g["end"], f"{s}.floor_us.end")
+    assert "| dispatch floor µs, start → end |" in bench.table(m)
 
 
 def test_every_figure_is_finite_positive_and_ordered(run):

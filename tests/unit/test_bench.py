@@ -212,3 +212,24 @@ def test_the_tick_table_shows_the_quiet_passes_beside_all_ticks():
     assert "| make_tick, exact QP | 60 | 36 | 90 | 170 | 34–900 | 38 | 120 | 22/30 |" in new
     assert "| make_tick, proxsuite QP | 60 | 36 | 90 | 170 | 34–900 | – | – | 0/30 |" in new
     assert "within 1.2× of the fastest floor pass" in new
+
+
+def test_a_section_records_the_gauge_of_the_machine_at_its_start_and_end():
+    calls = []
+    with M.Section(lambda: calls.append(1)) as s:
+        pass
+    rec = s.record()
+    assert len(calls) == 2 * (M.GAUGE_CALLS + 1)  # one untimed call per reading
+    g = rec["floor_us"]
+    assert g["calls"] == M.GAUGE_CALLS and g["start"] > 0 and g["end"] > 0
+    with M.Section() as s:
+        pass
+    assert "floor_us" not in s.record() and s.record()["seconds"] >= 0
+    m = {"sections": ["tick", "fit"]}
+    for name, (a, b) in (("tick", (9.0, 9.5)), ("fit", (9.5, 17.0))):
+        m[name] = {"load_avg": {"start": [1.0], "end": [1.5]}, "seconds": 2.0}
+        m[name]["floor_us"] = {"start": a, "end": b, "calls": 500}
+    text = report._loads(m)
+    assert "| fit | 1 → 1.5 | 9.5 → 17 | 2 |" in text and "median of 500 calls" in text
+    del m["fit"]["floor_us"]  # a run from before the gauge: no column
+    assert "dispatch floor" not in report._loads(m)
