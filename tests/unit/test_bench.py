@@ -233,3 +233,14 @@ def test_a_section_records_the_gauge_of_the_machine_at_its_start_and_end():
     assert "| fit | 1 → 1.5 | 9.5 → 17 | 2 |" in text and "median of 500 calls" in text
     del m["fit"]["floor_us"]  # a run from before the gauge: no column
     assert "dispatch floor" not in report._loads(m)
+
+
+def test_throughput_repeats_go_round_by_round():
+    from jaxpush.bench.throughput import interleaved
+
+    order = []
+    calls = {k: (lambda k=k: order.append(k)) for k in ("16", "4096", "loop")}
+    ts = interleaved(calls, 3)
+    assert order == ["16", "4096", "loop"] * 3
+    assert {k: len(v) for k, v in ts.items()} == {"16": 3, "4096": 3, "loop": 3}
+    assert all(t >= 0 for v in ts.values() for t in v)
