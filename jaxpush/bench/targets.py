@@ -74,7 +74,7 @@ def _best(rows: dict, stat: str, min_batch: int = 0) -> tuple[str, bool]:
     return f"{key}.{stat}.median", bool(big)
 
 
-def _tick(metrics: dict, stat: str) -> tuple[str, bool]:
+def _tick(metrics: dict, stat: str) -> tuple[str | None, bool]:
     """(path, applies) of the exact tick's ``stat`` over the quiet passes; a run from before
     the quiet passes were recorded reads the statistic over all ticks."""
     quiet = metrics["tick"].get("quiet")
