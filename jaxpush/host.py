@@ -55,15 +55,18 @@ def _cpuinfo() -> dict[str, str]:
         return {}
 
 
-def cpu_model() -> str:
-    """The CPU's model name (``/proc/cpuinfo``), else what ``platform`` knows."""
-    return _cpuinfo().get("model name") or platform.processor() or platform.machine() or "unknown"
+def cpu_model(info: dict[str, str] | None = None) -> str:
+    """The CPU's model name (``/proc/cpuinfo``, or its parsed ``info``), else what
+    ``platform`` knows."""
+    info = _cpuinfo() if info is None else info
+    return info.get("model name") or platform.processor() or platform.machine() or "unknown"
 
 
-def vector_flags() -> list[str]:
-    """Those of :data:`VECTOR_FLAGS` the CPU reports (x86 ``flags``, Arm ``Features``), in
-    that order; empty where ``/proc/cpuinfo`` is not readable."""
-    info = _cpuinfo()
+def vector_flags(info: dict[str, str] | None = None) -> list[str]:
+    """Those of :data:`VECTOR_FLAGS` the CPU reports (x86 ``flags``, Arm ``Features``) in
+    ``/proc/cpuinfo`` (or its parsed ``info``), in that order; empty where it is not
+    readable."""
+    info = _cpuinfo() if info is None else info
     have = set((info.get("flags") or info.get("Features") or "").split())
     return [f for f in VECTOR_FLAGS if f in have]
 
@@ -81,9 +84,10 @@ def describe() -> dict:
     import jax
     import jaxlib
 
+    info = _cpuinfo()  # read once for both fields
     return {
-        "cpu_model": cpu_model(),
-        "vector_flags": vector_flags(),
+        "cpu_model": cpu_model(info),
+        "vector_flags": vector_flags(info),
         "cores": os.cpu_count(),
         "memory_gib": _memory_gib(),
         "platform": platform.platform(),

@@ -33,6 +33,7 @@ __all__ = [
     "GAUGE_CALLS",
     "Section",
     "dispatch_floor",
+    "floor_times",
     "gauge_us",
     "load_avg",
     "rate",
@@ -60,11 +61,16 @@ def dispatch_floor() -> Callable[[], np.ndarray]:
     return lambda: np.asarray(exe(c, x))
 
 
-def gauge_us(floor: Callable[[], object], calls: int = GAUGE_CALLS) -> float:
-    """Median µs of ``calls`` calls of ``floor`` (after one untimed call, which wakes the
-    thread after a pause)."""
+def floor_times(floor: Callable[[], object], calls: int) -> np.ndarray:
+    """Seconds of each of ``calls`` calls of ``floor``, after one untimed call (the first
+    call after a pause wakes the thread)."""
     floor()
-    return float(np.median(time_calls(lambda i: floor(), calls))) * 1e6
+    return time_calls(lambda i: floor(), calls)
+
+
+def gauge_us(floor: Callable[[], object], calls: int = GAUGE_CALLS) -> float:
+    """Median µs of :func:`floor_times`: one reading of the machine's speed."""
+    return float(np.median(floor_times(floor, calls))) * 1e6
 
 
 def load_avg() -> list[float]:

@@ -36,7 +36,16 @@ import numpy as np
 import jaxpush.bench.machine as M
 import jaxpush.bench.rig as R
 
-__all__ = ["ENV", "FLOOR_CALLS", "PASS_TICKS", "QUIET_FACTOR", "quiet_passes", "run", "worker"]
+__all__ = [
+    "ENV",
+    "FLOOR_CALLS",
+    "PASS_TICKS",
+    "QUIET_FACTOR",
+    "fast_passes",
+    "quiet_passes",
+    "run",
+    "worker",
+]
 
 # What the worker's environment adds (make_tick's recommendation).
 ENV = {"JAX_CPU_ENABLE_ASYNC_DISPATCH": "false"}
@@ -58,15 +67,20 @@ SETTLE_S = 0.005
 QUIET_FACTOR = 1.2
 
 
-def quiet_passes(floor_medians_us) -> np.ndarray:
-    """Which of the passes between consecutive floor passes are quiet: both floor passes
-    beside it within :data:`QUIET_FACTOR` of the fastest (bool, one shorter than the input)."""
+def fast_passes(floor_medians_us) -> np.ndarray:
+    """Which floor passes are within :data:`QUIET_FACTOR` of the fastest (bool per pass)."""
     f = np.asarray(floor_medians_us, np.float64)
     if f.ndim != 1 or f.size < 2 or not np.all(np.isfinite(f) & (f > 0)):
         raise ValueError(
             f"floor_medians_us: expected two or more positive finite medians, got {f.tolist()!r}"
         )
-    ok = f <= QUIET_FACTOR * f.min()
+    return f <= QUIET_FACTOR * f.min()
+
+
+def quiet_passes(floor_medians_us) -> np.ndarray:
+    """Which of the passes between consecutive floor passes are quiet: both floor passes
+    beside it :func:`fast_passes` (bool, one shorter than the input)."""
+    ok = fast_passes(floor_medians_us)
     return ok[:-1] & ok[1:]
 
 
@@ -151,26 +165,22 @@ def worker(ticks: int, frames: int) -> dict:
     res["setup"]["part_sizes"] = {k: list(v) for k, v in tks["exact"].part_sizes.items()}
     floor = M.dispatch_floor()
 
-    def floor_pass() -> np.ndarray:
-        floor()  # untimed: the first call after the pause wakes the thread
-        return M.time_calls(lambda i: floor(), FLOOR_CALLS)
-
     replays = {n: _Replay(tick, obs) for n, tick in tks.items()}
     for rp in replays.values():  # a warm-up pass over every frame: allocations, caches
         rp.timed(T)
         rp.restart()
-    floor_pass()
-    floors, passes = [floor_pass()], {n: [] for n in tks}
+    M.floor_times(floor, FLOOR_CALLS)  # a warm-up pass of the floor
+    floors, passes = [M.floor_times(floor, FLOOR_CALLS)], {n: [] for n in tks}
     for r in range(math.ceil(ticks / PASS_TICKS)):
         m = min(PASS_TICKS, ticks - r * PASS_TICKS)
         for n, rp in replays.items():
             passes[n].append(rp.timed(m))
             time.sleep(SETTLE_S)
-            floors.append(floor_pass())
+            floors.append(M.floor_times(floor, FLOOR_CALLS))
 
     floor_med = [float(np.median(f)) * 1e6 for f in floors]
     quiet = quiet_passes(floor_med).reshape(-1, len(tks))  # rounds × backends
-    floor_ok = np.asarray(floor_med) <= QUIET_FACTOR * min(floor_med)
+    floor_ok = fast_passes(floor_med)
     res["quiet"] = {"factor": QUIET_FACTOR, "passes": {}}
     for j, (n, ps) in enumerate(passes.items()):
         res[n] = M.stats(np.concatenate(ps), 1e6, "us")

@@ -144,9 +144,10 @@ def test_cpu_seconds_render_with_the_cores_they_kept_busy():
 
 
 def test_quiet_passes_are_those_between_two_fast_floor_passes():
-    from jaxpush.bench.tick import QUIET_FACTOR, quiet_passes
+    from jaxpush.bench.tick import QUIET_FACTOR, fast_passes, quiet_passes
 
     q = 9.0 * QUIET_FACTOR
+    assert fast_passes([9.0, 16.0, q, q * 1.01]).tolist() == [True, False, True, False]
     assert quiet_passes([9.0, 9.2, 16.0, 9.1, q, q * 1.01]).tolist() == [
         True,
         False,  # a slow floor pass after it

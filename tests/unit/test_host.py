@@ -28,6 +28,9 @@ def test_vector_flags_and_model_from_cpuinfo(tmp_path, monkeypatch):
     assert host.vector_flags() == ["asimd", "sve", "sve2"]
     monkeypatch.setattr(host, "CPUINFO", str(tmp_path / "missing"))
     assert host.vector_flags() == [] and host.cpu_model()  # platform's answer
+    # a parsed record given (describe reads the file once for both)
+    info = {"model name": "X", "flags": "fma avx2 sse4_2"}
+    assert host.cpu_model(info) == "X" and host.vector_flags(info) == ["sse4_2", "avx2", "fma"]
 
 
 def test_describe_is_what_results_record():
