@@ -228,21 +228,30 @@ def _main_job(j: dict) -> str:
 
 
 def _targets(targets: dict) -> str:
+    floors = any("cpu_floor" in t for t in targets.values())  # absent in earlier runs
     rows = [
         [
             name,
             t["what"],
             f"{t['sense']} {fmt(t['goal'])} {_unit(t['unit'])}",
             "–" if t["measured"] is None else fmt(t["measured"]),
-            "yes" if t["applies"] else "no",
-            "yes" if t["met"] else "no",
         ]
+        + ([fmt(t.get("cpu_floor"))] if floors else [])
+        + ["yes" if t["applies"] else "no", "yes" if t["met"] else "no"]
         for name, t in targets.items()
     ]
+    head = ["target", "figure", "goal", "measured"] + (["CPU s / cores"] if floors else [])
     return (
         "**Targets**\n\n"
-        + markdown_table(["target", "figure", "goal", "measured", "applies", "met"], rows)
-        + "\n`applies`: the run measured the sizes the goal is about (not in `--quick`).\n"
+        + markdown_table(head + ["applies", "met"], rows)
+        + "\n`applies`: the run measured the sizes the goal is about (not in `--quick`)."
+        + (
+            " `CPU s / cores`: the run's CPU seconds for that work over the machine's cores, "
+            "the least wall time the same work can take here however it overlaps; a goal "
+            "below it needs less work, not better overlap.\n"
+            if floors
+            else "\n"
+        )
     )
 
 

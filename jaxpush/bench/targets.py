@@ -5,11 +5,16 @@ Each target names one figure of ``bench.json`` (a dotted path), a goal and its s
 goal is about (e.g. a batch of at least 4096, the full Table I grid); a ``--quick`` run
 measures smaller sizes, so there ``applies`` is false and ``met`` is false. Otherwise
 ``met`` is the comparison of the measured figure with the goal.
+
+A wall-time goal of work whose CPU time the run recorded also gets ``cpu_floor``: the CPU
+seconds over the machine's cores, the least wall time that much work can take there however
+well it overlaps. A goal below it cannot be met by running the same work side by side; it
+needs less work (fewer or smaller compiles, less computation).
 """
 
 from typing import NamedTuple
 
-__all__ = ["MIN_QUIET_PASSES", "TARGETS", "Target", "evaluate", "lookup"]
+__all__ = ["CPU_OF", "MIN_QUIET_PASSES", "TARGETS", "Target", "cpu_floor", "evaluate", "lookup"]
 
 
 class Target(NamedTuple):
@@ -50,6 +55,13 @@ TARGETS = (
     Target("main_job_cold_s", 30.0, "<=", "s", "`jaxpush run configs/icra.toml`, empty cache"),
     Target("main_job_warm_s", 15.0, "<=", "s", "`jaxpush run configs/icra.toml`, warm cache"),
 )
+
+# wall-time target -> the CPU seconds of the same run
+CPU_OF = {
+    "fit_grid_cold_s": "fit.cold_cpu.value",
+    "main_job_cold_s": "main_job.cold.cpu.value",
+    "main_job_warm_s": "main_job.warm.cpu.value",
+}
 
 LARGE_BATCH = 4096
 # The tick goals read the ticks of the passes the dispatch floor measured as quiet
@@ -110,8 +122,19 @@ def _where(metrics: dict) -> dict[str, tuple[str | None, bool]]:
     return out
 
 
+def cpu_floor(metrics: dict, name: str) -> float | None:
+    """CPU seconds / cores of target ``name``'s work (module docstring), or None where the
+    run recorded no CPU time for it (a section it skipped, a run from before CPU times)."""
+    try:
+        cpu = float(lookup(metrics, CPU_OF[name]))
+        cores = int(metrics["machine"]["cores"])
+    except (KeyError, TypeError):
+        return None
+    return cpu / cores if cores > 0 else None
+
+
 def evaluate(metrics: dict) -> dict:
-    """{target name: {goal, sense, unit, what, figure, measured, applies, met}}."""
+    """{target name: {goal, sense, unit, what, figure, measured, applies, met, cpu_floor}}."""
     where = _where(metrics)
     out = {}
     for t in TARGETS:
@@ -127,5 +150,6 @@ def evaluate(metrics: dict) -> dict:
             "measured": v,
             "applies": applies,
             "met": bool(applies and ok),
+            "cpu_floor": cpu_floor(metrics, t.name) if t.name in CPU_OF else None,
         }
     return out

@@ -202,6 +202,11 @@ def test_targets_agree_with_their_figures(run):
         assert v["measured"] == lookup(m, v["figure"])
         ok = v["measured"] <= v["goal"] if v["sense"] == "<=" else v["measured"] >= v["goal"]
         assert v["met"] == (v["applies"] and ok), t.name
+        if t.name in bench.targets.CPU_OF and v["cpu_floor"] is not None:
+            cpu = lookup(m, bench.targets.CPU_OF[t.name])
+            assert v["cpu_floor"] == pytest.approx(cpu / m["machine"]["cores"])
+        else:
+            assert v["cpu_floor"] is None, t.name
     # --quick measures no batch of 4096 and not the Table I grid: those goals do not apply
     for name in ("quasi_static_batched_steps_per_s", "batched_over_loop", "fit_grid_cold_s"):
         assert m["targets"][name]["applies"] is False and m["targets"][name]["met"] is False

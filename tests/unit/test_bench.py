@@ -124,6 +124,40 @@ def test_main_job_targets_apply_only_when_it_ran():
     assert "main_job.warm.wall" in bench.figures(m)
 
 
+def test_wall_time_targets_carry_the_cpu_floor_of_their_work():
+    m = _metrics()
+    m["machine"] = {"cores": 2}
+    m["fit"]["cold_cpu"] = M.value(24.5, "s")
+
+    def run(wall, cpu):
+        return {
+            "wall": M.value(wall, "s"),
+            "in_process": M.value(wall - 3, "s"),
+            "cpu": M.value(cpu, "s"),
+        }
+
+    m["main_job"] = {"skipped": False, "cold": run(42.7, 64.3), "warm": run(12.0, 14.9)}
+    t = bench.evaluate(m)
+    assert t["fit_grid_cold_s"]["cpu_floor"] == pytest.approx(12.25)
+    assert t["main_job_cold_s"]["cpu_floor"] == pytest.approx(32.15)
+    assert t["main_job_warm_s"]["cpu_floor"] == pytest.approx(7.45)
+    # a floor above the goal: no overlap of the same work can meet it
+    assert t["main_job_cold_s"]["cpu_floor"] > t["main_job_cold_s"]["goal"]
+    for name in ("tick_median_us", "batched_over_loop", "full_batched_substeps_per_s"):
+        assert t[name]["cpu_floor"] is None  # not the wall time of recorded CPU work
+    text = report._targets(t)
+    assert "CPU s / cores" in text and "| 32.1 |" in text and "| 12.2 |" in text
+    # a run without CPU times (an earlier bench.json, a skipped main job): no floor
+    del m["fit"]["cold_cpu"]
+    m["main_job"] = {"skipped": True, "config": "configs/icra.toml"}
+    t = bench.evaluate(m)
+    assert all(v["cpu_floor"] is None for v in t.values())
+    del m["machine"]
+    assert bench.evaluate(m)["fit_grid_cold_s"]["cpu_floor"] is None
+    old = {k: {f: x for f, x in v.items() if f != "cpu_floor"} for k, v in t.items()}
+    assert "CPU s / cores" not in report._targets(old)
+
+
 def test_cpu_seconds_render_with_the_cores_they_kept_busy():
     m = _metrics()
     m["fit"].update(compile=M.value(4.0, "s"), warm=M.value(2.0, "s"), cold_cpu=M.value(9.0, "s"))
