@@ -8,8 +8,9 @@ measures smaller sizes, so there ``applies`` is false and ``met`` is false. Othe
 
 A wall-time goal of work whose CPU time the run recorded also gets ``cpu_floor``: the CPU
 seconds over the machine's cores, the least wall time that much work can take there however
-well it overlaps. A goal below it cannot be met by running the same work side by side; it
-needs less work (fewer or smaller compiles, less computation).
+well it overlaps (at the machine's speed during that run: a slower phase of the host costs
+more CPU seconds for the same work). A goal below it cannot be met by running the same work
+side by side; it needs less work (fewer or smaller compiles, less computation).
 """
 
 from typing import NamedTuple
@@ -123,8 +124,11 @@ def _where(metrics: dict) -> dict[str, tuple[str | None, bool]]:
 
 
 def cpu_floor(metrics: dict, name: str) -> float | None:
-    """CPU seconds / cores of target ``name``'s work (module docstring), or None where the
-    run recorded no CPU time for it (a section it skipped, a run from before CPU times)."""
+    """CPU seconds / cores of target ``name``'s work (module docstring), or None for a target
+    that is not a wall time (:data:`CPU_OF`) or where the run recorded no CPU time for it (a
+    section it skipped, a run from before CPU times)."""
+    if name not in CPU_OF:
+        return None
     try:
         cpu = float(lookup(metrics, CPU_OF[name]))
         cores = int(metrics["machine"]["cores"])
@@ -150,6 +154,6 @@ def evaluate(metrics: dict) -> dict:
             "measured": v,
             "applies": applies,
             "met": bool(applies and ok),
-            "cpu_floor": cpu_floor(metrics, t.name) if t.name in CPU_OF else None,
+            "cpu_floor": cpu_floor(metrics, t.name),
         }
     return out
