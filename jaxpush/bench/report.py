@@ -234,7 +234,7 @@ def _targets(targets: dict) -> str:
             name,
             t["what"],
             f"{t['sense']} {fmt(t['goal'])} {_unit(t['unit'])}",
-            "–" if t["measured"] is None else fmt(t["measured"]),
+            fmt(t["measured"]),
         ]
         + ([fmt(t.get("cpu_floor"))] if floors else [])
         + ["yes" if t["applies"] else "no", "yes" if t["met"] else "no"]

@@ -202,11 +202,13 @@ def test_targets_agree_with_their_figures(run):
         assert v["measured"] == lookup(m, v["figure"])
         ok = v["measured"] <= v["goal"] if v["sense"] == "<=" else v["measured"] >= v["goal"]
         assert v["met"] == (v["applies"] and ok), t.name
-        if t.name in bench.targets.CPU_OF and v["cpu_floor"] is not None:
+        try:  # the floor is there exactly where the run recorded the CPU time of the work
             cpu = lookup(m, bench.targets.CPU_OF[t.name])
-            assert v["cpu_floor"] == pytest.approx(cpu / m["machine"]["cores"])
-        else:
+        except KeyError:  # not a wall-time target, or a section the run skipped
             assert v["cpu_floor"] is None, t.name
+        else:
+            assert v["cpu_floor"] == pytest.approx(cpu / m["machine"]["cores"]), t.name
+    assert m["targets"]["fit_grid_cold_s"]["cpu_floor"] is not None  # --quick times the grid too
     # --quick measures no batch of 4096 and not the Table I grid: those goals do not apply
     for name in ("quasi_static_batched_steps_per_s", "batched_over_loop", "fit_grid_cold_s"):
         assert m["targets"][name]["applies"] is False and m["targets"][name]["met"] is False
